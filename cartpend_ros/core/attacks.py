@@ -1,0 +1,120 @@
+"""False-data-injection attacks on the actuator channel: tau_tilde = tau_cmd + sigma (3).
+
+``fdi_attacker.attack.type`` selects sigma_k; every attack is active for k_start <= k < k_stop,
+k_start = start / dt and k_stop = stop / dt counted in whole steps (stop = -1: to the end):
+
+=======  ==========================================================================
+nn       sigma = Psi(e) W + delta_f, the paper's (4) (Psi: the attacker's activation)
+bias     sigma = magnitude (N)
+ramp     sigma = magnitude (t_k - start)  (magnitude in N/s)
+sine     sigma = magnitude sin(frequency (t_k - start))
+scale    tau_tilde = magnitude tau_cmd, i.e. sigma = (magnitude - 1) tau_cmd
+noise    sigma = magnitude n_k, n_k the k-th seeded standard-normal draw
+replay   tau_tilde_k = tau_cmd at step k - s, s = shift / dt: the commands of the window
+         [start - shift, stop - shift) are replayed in [start, stop) (before step s: none)
+dos      denial of service: hold the last force applied before the window, or zero
+none     sigma = 0 (forward unchanged)
+=======  ==========================================================================
+
+The attacker keeps a small state (the last applied force and a ring buffer of commands for the
+replay); :func:`attack_step` is the one implementation for the loop and the node.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from cartpend_ros.core.activations import Activation, make_activation, psi_eval
+from cartpend_ros.core.params import Experiment
+
+F64 = NDArray[np.float64]
+
+ATTACK_CODES = {'nn': 0, 'bias': 1, 'ramp': 2, 'sine': 3, 'scale': 4, 'noise': 5, 'replay': 6,
+                'dos': 7, 'none': 8}
+A_NN, A_BIAS, A_RAMP, A_SINE, A_SCALE, A_NOISE, A_REPLAY, A_DOS, A_NONE = range(9)
+NEVER = 2**62  # k_stop of an attack that lasts to the end of the run
+
+# Packed attack parameters (ap) layout.
+(Q_TYPE, Q_KSTART, Q_KSTOP, Q_MAG, Q_FREQ, Q_DELTA, Q_SHIFT, Q_DOSZERO, Q_DT, Q_N,
+ Q_W) = range(11)
+
+
+class AttackSetup(NamedTuple):
+    """Packed parameters ``ap``, the attacker's activation, and the initial state ``as0``."""
+
+    ap: F64
+    act: Activation
+    as0: F64
+
+
+def pack_attack(exp: Experiment) -> AttackSetup:
+    """Pack the attack parameters of ``exp``."""
+    a = exp.fdi_attacker.attack
+    dt_ns = exp.dt_ns
+    act = make_activation(a.psi, a.rbf_centers, a.rbf_width)
+    n = act.n
+    ap = np.zeros(Q_W + n)
+    ap[Q_TYPE] = ATTACK_CODES[a.type]
+    ap[Q_KSTART] = round(a.start * 1e9) // dt_ns
+    ap[Q_KSTOP] = NEVER if a.stop < 0 else round(a.stop * 1e9) // dt_ns
+    ap[Q_MAG] = a.magnitude
+    ap[Q_FREQ] = a.frequency
+    ap[Q_DELTA] = a.delta_f
+    shift = round(a.shift * 1e9) // dt_ns
+    ap[Q_SHIFT] = shift
+    ap[Q_DOSZERO] = 1.0 if a.dos_mode == 'zero' else 0.0
+    ap[Q_DT] = dt_ns / 1e9
+    ap[Q_N] = n
+    if len(a.W) == n:
+        ap[Q_W:Q_W + n] = a.W
+    # state: [last applied force, ring buffer of `shift` commands]
+    as0 = np.zeros(1 + (shift if a.type == 'replay' else 0))
+    return AttackSetup(ap, act, as0)
+
+
+@njit(cache=True)
+def attack_step(k: int, e: F64, tau_cmd: float, noise_k: float, ap: F64, kind: int,
+                centers: F64, width: float, ast: F64, psi: F64, out: F64) -> None:
+    """Compute sigma_k for step ``k``; ``out`` (2,) receives [sigma (N), active (0/1)].
+
+    ``e`` is e_k (4,), ``tau_cmd`` the intercepted command, ``noise_k`` the k-th draw of the
+    attack's noise stream, ``ast`` the attacker state (updated in place), ``psi`` scratch (n,).
+    """
+    typ = int(ap[Q_TYPE])
+    active = int(ap[Q_KSTART]) <= k < int(ap[Q_KSTOP]) and typ != A_NONE
+    sigma = 0.0
+    shift = int(ap[Q_SHIFT])
+    if active:
+        t_rel = (k - int(ap[Q_KSTART])) * ap[Q_DT]
+        if typ == A_NN:
+            n = int(ap[Q_N])
+            psi_eval(kind, centers, width, e, psi)
+            s = 0.0
+            for i in range(n):
+                s += psi[i] * ap[Q_W + i]
+            sigma = s + ap[Q_DELTA]
+        elif typ == A_BIAS:
+            sigma = ap[Q_MAG]
+        elif typ == A_RAMP:
+            sigma = ap[Q_MAG] * t_rel
+        elif typ == A_SINE:
+            sigma = ap[Q_MAG] * np.sin(ap[Q_FREQ] * t_rel)
+        elif typ == A_SCALE:
+            sigma = (ap[Q_MAG] - 1.0) * tau_cmd
+        elif typ == A_NOISE:
+            sigma = ap[Q_MAG] * noise_k
+        elif typ == A_REPLAY:
+            if k >= shift:
+                sigma = ast[1 + (k % shift)] - tau_cmd
+        elif typ == A_DOS:
+            sigma = (0.0 if ap[Q_DOSZERO] != 0.0 else ast[0]) - tau_cmd
+    if typ == A_REPLAY:
+        ast[1 + (k % shift)] = tau_cmd
+    if not active:
+        ast[0] = tau_cmd + sigma
+    out[0] = sigma
+    out[1] = 1.0 if active else 0.0

@@ -1,0 +1,178 @@
+"""Cart-pendulum plant: linearized model (2), error system (9), nonlinear model (1), RK4 step.
+
+State vector (index, name, unit):
+
+=====  =========  ======
+0      x          m       cart position
+1      theta      rad     pendulum angle, 0 = hanging straight down (restoring gravity)
+2      x_dot      m/s
+3      theta_dot  rad/s
+=====  =========  ======
+
+The matrices are computed once per experiment in Python (:func:`linear_matrices`,
+:func:`error_system`); the right-hand sides and the RK4 zero-order-hold step are numba-compiled
+functions on flat arrays, the one implementation used by the offline loop, the batch loop and
+the plant node. Plant coefficients are packed by :func:`plant_coefficients`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from cartpend_ros.core.params import RobotParams
+
+F64 = NDArray[np.float64]
+
+LINEAR = 0
+NONLINEAR = 1
+MODEL_CODES = {'linear': LINEAR, 'nonlinear': NONLINEAR}
+
+
+class LinearModel(NamedTuple):
+    """The linearized model (2), D q_ddot + V q_dot + G q + omega = E tau.
+
+    ``D`` is the scalar determinant of the mass matrix at rest ``M0`` (2x2); E (2,), V (2, 2),
+    G (2, 2); all in the scaled units of (2) (multiplied through by adj(M0)).
+    """
+
+    D: float
+    E: F64
+    V: F64
+    G: F64
+    M0: F64
+
+
+def linear_matrices(p: RobotParams, delta_cm: float = 0.0, delta_cM: float = 0.0) -> LinearModel:
+    """Matrices of (2) for parameters ``p`` (plus optional damping uncertainties).
+
+    Erratum: the paper prints G_12 = -M_p l^2 g, which is dimensionally inconsistent; the
+    linearization of (1) gives G_12 = -M_p^2 l^2 g, implemented here (model.md section 1).
+    """
+    c_m = p.c_m + delta_cm
+    c_M = p.c_M + delta_cM
+    J = p.I + p.M_p * p.l**2  # pendulum inertia about the pivot, kg m^2
+    D = (p.m_c + p.M_p) * p.I + p.M_p * p.m_c * p.l**2
+    E = np.array([J, -p.M_p * p.l])
+    V = np.array([[c_m * J, -c_M * p.M_p * p.l],
+                  [-c_m * p.M_p * p.l, c_M * (p.m_c + p.M_p)]])
+    G = np.array([[0.0, -(p.M_p**2) * p.l**2 * p.g],
+                  [0.0, (p.M_p + p.m_c) * p.M_p * p.g * p.l]])
+    M0 = np.array([[p.m_c + p.M_p, p.M_p * p.l], [p.M_p * p.l, J]])
+    return LinearModel(D, E, V, G, M0)
+
+
+def error_system(p: RobotParams) -> tuple[F64, F64]:
+    """A (4, 4) and B (4,) of the error system (9)/(11) with the nominal parameters.
+
+    A = [[0, I2], [-G/D, -V/D]], B = [0, 0, E/D].
+    """
+    lm = linear_matrices(p)
+    A = np.zeros((4, 4))
+    A[0, 2] = A[1, 3] = 1.0
+    A[2:, :2] = -lm.G / lm.D
+    A[2:, 2:] = -lm.V / lm.D
+    B = np.zeros(4)
+    B[2:] = lm.E / lm.D
+    return A, B
+
+
+# Packed plant coefficients: index -> meaning. The linear model uses A, B and the disturbance
+# input; the nonlinear model uses the physical parameters.
+_NC = 32
+
+
+def plant_coefficients(p: RobotParams, delta_cm: float = 0.0, delta_cM: float = 0.0) -> F64:
+    """Flat coefficient vector (32,) for :func:`rk4_step`.
+
+    Layout: [0:16] A (row-major) and [16:20] B of the plant's own linear model (with the
+    uncertainties), [20] 1/D; [21:28] m_c, M_p, c_m + delta_cm, c_M + delta_cM, l, I, g.
+    """
+    lm = linear_matrices(p, delta_cm, delta_cM)
+    A = np.zeros((4, 4))
+    A[0, 2] = A[1, 3] = 1.0
+    A[2:, :2] = -lm.G / lm.D
+    A[2:, 2:] = -lm.V / lm.D
+    c = np.zeros(_NC)
+    c[0:16] = A.ravel()
+    c[16:18] = 0.0
+    c[18:20] = lm.E / lm.D
+    c[20] = 1.0 / lm.D
+    c[21:28] = [p.m_c, p.M_p, p.c_m + delta_cm, p.c_M + delta_cM, p.l, p.I, p.g]
+    return c
+
+
+@njit(cache=True, fastmath=False)
+def deriv(model: int, c: F64, x: F64, tau: float, w1: float, w2: float, out: F64) -> None:
+    """Right-hand side dx/dt of the plant, written into ``out`` (4,).
+
+    ``model`` is :data:`LINEAR` (2) or :data:`NONLINEAR` (1); ``tau`` the force on the cart (N);
+    (w1, w2) the disturbance vector omega of (2). The linear model applies it as in (2),
+    q_ddot = (E tau - V q_dot - G q - omega)/D; the nonlinear model applies the generalized
+    forces omega_g = M0 omega / D that correspond to it (model.md section 1).
+    """
+    out[0] = x[2]
+    out[1] = x[3]
+    if model == LINEAR:
+        invD = c[20]
+        for i in range(2):
+            r = 2 + i
+            out[r] = (c[4 * r] * x[0] + c[4 * r + 1] * x[1] + c[4 * r + 2] * x[2]
+                      + c[4 * r + 3] * x[3] + c[16 + r] * tau - (w1 if i == 0 else w2) * invD)
+    else:
+        m_c = c[21]
+        M_p = c[22]
+        c_m = c[23]
+        c_M = c[24]
+        l = c[25]
+        J0 = c[26]
+        g = c[27]
+        invD = c[20]
+        J = J0 + M_p * l * l
+        # omega_g = M0 omega / D, M0 the mass matrix at rest.
+        wg1 = ((m_c + M_p) * w1 + M_p * l * w2) * invD
+        wg2 = (M_p * l * w1 + J * w2) * invD
+        s = np.sin(x[1])
+        co = np.cos(x[1])
+        m11 = m_c + M_p
+        m12 = M_p * l * co
+        m22 = J
+        r1 = tau - wg1 - c_m * x[2] + M_p * l * x[3] * x[3] * s
+        r2 = -wg2 - c_M * x[3] - M_p * g * l * s
+        det = m11 * m22 - m12 * m12
+        out[2] = (m22 * r1 - m12 * r2) / det
+        out[3] = (m11 * r2 - m12 * r1) / det
+
+
+@njit(cache=True)
+def rk4_step(model: int, c: F64, x: F64, tau: float, w1: float, w2: float, dt: float,
+             substeps: int, k1: F64, k2: F64, k3: F64, k4: F64, tmp: F64) -> None:
+    """Advance ``x`` (4,) in place over ``dt`` with classic RK4, input and disturbance held.
+
+    Zero-order hold of model.md section 6 step 5; ``k1`` ... ``tmp`` are (4,) scratch arrays.
+    """
+    h = dt / substeps
+    for _ in range(substeps):
+        deriv(model, c, x, tau, w1, w2, k1)
+        for i in range(4):
+            tmp[i] = x[i] + 0.5 * h * k1[i]
+        deriv(model, c, tmp, tau, w1, w2, k2)
+        for i in range(4):
+            tmp[i] = x[i] + 0.5 * h * k2[i]
+        deriv(model, c, tmp, tau, w1, w2, k3)
+        for i in range(4):
+            tmp[i] = x[i] + h * k3[i]
+        deriv(model, c, tmp, tau, w1, w2, k4)
+        for i in range(4):
+            x[i] = x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+def rhs(model: str, c: F64, x: F64, tau: float, omega: tuple[float, float] = (0.0, 0.0)) -> F64:
+    """Convenience wrapper of :func:`deriv` returning dx/dt (4,) (tests, Jacobians)."""
+    out = np.zeros(4)
+    deriv(MODEL_CODES[model], c, np.ascontiguousarray(x, dtype=np.float64), float(tau),
+          float(omega[0]), float(omega[1]), out)
+    return out

@@ -1,0 +1,252 @@
+"""Experiment parameters as frozen dataclasses.
+
+Every field carries its meaning, unit, default and allowed range in ``metadata`` (built with
+:func:`param`); :mod:`cartpend_ros.experiment` derives the experiment-file schema, validation and
+the README's parameter table from these declarations, so a parameter is declared exactly once.
+
+Parameter names in experiment files are the dotted paths of these fields: shared values live
+under ``/**`` (``dt``, ``robot.m_c``, ``reference.type`` ...), node values under their node name
+(``plant.model``, ``ismc_controller.C``, ``fdi_attacker.attack.type``, ``recorder.chunk_size``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+NODE_NAMES = ('plant', 'ismc_controller', 'fdi_attacker', 'recorder')
+
+
+def param(
+    default: Any,
+    *,
+    unit: str = '-',
+    doc: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+    length: int | str | None = None,
+) -> Any:
+    """Declare a parameter field.
+
+    Parameters
+    ----------
+    default : the default value (lists are stored as tuples).
+    unit : SI unit, ``-`` for dimensionless or categorical.
+    doc : one-line meaning.
+    lo, hi : inclusive bounds (exclusive when ``lo_open`` / ``hi_open``); for lists, per element.
+    choices : allowed strings.
+    length : fixed list length (int), or the name of a rule checked across fields
+        (``'n_ctrl'``: the controller's feature count, ``'n_att'``: the attacker's,
+        ``'rbf'``: a whole multiple of 4, ``'any'``).
+    """
+    meta = {'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi, 'lo_open': lo_open,
+            'hi_open': hi_open, 'choices': choices, 'length': length}
+    if isinstance(default, (list, tuple)):
+        value = tuple(default)
+        return field(default_factory=lambda: value, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Nominal cart-pendulum parameters (paper Table 1, Section 4)."""
+
+    m_c: float = param(18.04, unit='kg', doc='cart mass', lo=0.0, lo_open=True)
+    M_p: float = param(4.06, unit='kg', doc='pendulum mass', lo=0.0, lo_open=True)
+    c_m: float = param(44.84, unit='N*s/m', doc='cart viscous friction', lo=0.0)
+    c_M: float = param(0.0015, unit='N*m*s/rad', doc='pendulum pivot damping (Table 1 says Ns/m: '
+                       'a slip)', lo=0.0)
+    l: float = param(0.2, unit='m', doc='pivot to pendulum centre of mass', lo=0.0, lo_open=True)
+    I: float = param(0.14, unit='kg*m^2', doc='pendulum moment of inertia', lo=0.0, lo_open=True)
+    g: float = param(9.81, unit='m/s^2', doc='gravitational acceleration (not given by the paper)',
+                     lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ReferenceParams:
+    """Reference input T(t) of the reference model (5); paper: T = 5 sin(t)."""
+
+    type: str = param('sine', doc='reference input T(t)',
+                      choices=('sine', 'step', 'chirp', 'multisine', 'zero'))
+    amplitude: float = param(5.0, unit='N', doc='amplitude A of sine, step and chirp')
+    frequency: float = param(1.0, unit='rad/s', doc='angular frequency of sine; start frequency '
+                             'of chirp', lo=0.0)
+    phase: float = param(0.0, unit='rad', doc='phase of sine')
+    step_time: float = param(0.0, unit='s', doc='time of the step (step: T = A for t >= '
+                             'step_time)', lo=0.0)
+    frequency_end: float = param(5.0, unit='rad/s', doc='chirp: end frequency', lo=0.0)
+    sweep_time: float = param(60.0, unit='s', doc='chirp: sweep duration (linear in frequency, '
+                              'then held)', lo=0.0, lo_open=True)
+    amplitudes: tuple[float, ...] = param((2.0, 2.0, 2.0), unit='N', doc='multisine: amplitudes',
+                                          length='multisine')
+    frequencies: tuple[float, ...] = param((0.5, 1.3, 2.9), unit='rad/s',
+                                           doc='multisine: angular frequencies', lo=0.0,
+                                           length='multisine')
+
+
+@dataclass(frozen=True)
+class DisturbanceParams:
+    """Disturbance omega of (2), applied as omega = [w_d, w_d] (paper Section 4)."""
+
+    type: str = param('paper', doc='paper: w_d = a sin(e_1 t); sine: a sin(f t); noise: seeded '
+                      'Gaussian of std a; none', choices=('paper', 'none', 'sine', 'noise'))
+    amplitude: float = param(0.02, unit='N*kg*m', doc='a: amplitude (sine, paper) or standard '
+                             'deviation (noise) of w_d, in the scaled units of (2)', lo=0.0)
+    frequency: float = param(1.0, unit='rad/s', doc='f: angular frequency of the sine model',
+                             lo=0.0)
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The plant node: simulator of (1) or (2)."""
+
+    model: str = param('linear', doc='linear (2), the paper\'s simulation model, or nonlinear (1)',
+                       choices=('linear', 'nonlinear'))
+    substeps: int = param(1, doc='RK4 substeps per control period', lo=1, hi=1000)
+    delta_cm: float = param(0.0, unit='N*s/m', doc='uncertainty added to c_m in the plant only')
+    delta_cM: float = param(0.0, unit='N*m*s/rad', doc='uncertainty added to c_M in the plant only')
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+    effort_timeout: float = param(2.0, unit='s', doc='lockstep watchdog: wall time to wait for '
+                                  '/effort of a step', lo=0.0, lo_open=True, hi=3600.0)
+    missed_limit: int = param(50, doc='realtime: late or missing commands in a row before the '
+                              'safe action', lo=1)
+    safe_action: str = param('zero', doc='realtime: force applied after missed_limit misses',
+                             choices=('zero', 'hold'))
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """The ismc_controller node: reference model, ISMC law (25) and weight estimator (24)."""
+
+    control: str = param('ismc', doc='ismc: u = tau_1 + tau_2 + tau_3 (25); state_feedback: '
+                         'u = C e', choices=('ismc', 'state_feedback'))
+    L: tuple[float, ...] = param((4.635, 2.684, 0.271, 0.099), doc='sliding-surface row '
+                                 'vector L of (26)', length=4)
+    C: tuple[float, ...] = param((-1.3575, 16.3959, -4.5989, 0.0090), unit='N per unit of e',
+                                 doc='state-feedback gain C of (25), e.g. from the LMI (55)',
+                                 length=4)
+    c1: float = param(0.25, doc='reaching gain c_1 of (30)', lo=0.0)
+    c2: float = param(1.7, unit='N', doc='switching gain c_2 of (30)', lo=0.0)
+    xi: float = param(0.01, unit='s', doc='filter time constant xi of (12)-(14)', lo=0.0,
+                      lo_open=True)
+    chi: float = param(1.0, unit='1/s', doc='forgetting rate chi of (17)-(18)', lo=0.0)
+    eta: float = param(1.6, doc='weight of the estimation error Delta in (24)', lo=0.0)
+    Phi: tuple[float, ...] = param((25.0, 25.0, 25.0, 25.0), doc='adaptation gains, the '
+                                   'diagonal of Phi in (24)', lo=0.0, length='n_ctrl')
+    W_hat0: tuple[float, ...] = param((0.0, 0.0, 0.0, 0.0), unit='N', doc='initial weight '
+                                      'estimate', length='n_ctrl')
+    compensation: bool = param(True, doc='apply tau_2 = -Psi(e) W_hat; false keeps the '
+                               'estimator running but drops tau_2')
+    feedforward: bool = param(True, doc='tau_cmd = T(t) + u (model.md section 2); false: '
+                              'tau_cmd = u')
+    switching: str = param('fixed', doc='fixed: c_2 of (30); adaptive: delta_r_hat of (36)-(37)',
+                           choices=('fixed', 'adaptive'))
+    weight_law: str = param('filtered', doc='filtered: (24); gradient: Corollary 2 (43)-(44)',
+                            choices=('filtered', 'gradient'))
+    boundary_layer: float = param(0.0, doc='beta: sat(z/beta) replaces sign(z); 0 is the '
+                                  'paper\'s sign', lo=0.0)
+    r: float = param(1.0, doc='adaptation rate r of (37)/(44) (not given by the paper)', lo=0.0)
+    alpha: float = param(0.01, doc='leakage alpha of (37) (not given by the paper)', lo=0.0)
+    discretization: str = param('trapezoid', doc='trapezoid: model.md section 6 (normative); '
+                                'euler: forward Euler, to study a naive implementation',
+                                choices=('trapezoid', 'euler'))
+    psi: str = param('tanh', doc='controller activation Psi (model.md section 3)',
+                     choices=('tanh', 'logistic', 'rbf'))
+    rbf_centers: tuple[float, ...] = param((0.0, 0.0, 0.0, 0.0), doc='rbf: centres c_i in R^4, '
+                                           'flat, 4 numbers per centre', length='rbf')
+    rbf_width: float = param(1.0, doc='rbf: width b', lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class AttackParams:
+    """The FDI attack on the actuator channel, tau_tilde = tau_cmd + sigma (3)."""
+
+    type: str = param('nn', doc='nn: sigma = Psi(e) W + delta_f (4); bias; ramp; sine; scale; '
+                      'noise; replay; dos; none (forward unchanged)',
+                      choices=('nn', 'bias', 'ramp', 'sine', 'scale', 'noise', 'replay', 'dos',
+                               'none'))
+    W: tuple[float, ...] = param((-0.2, -0.5, -0.07, 0.1), unit='N', doc='nn: attack weights W',
+                                 length='n_att')
+    delta_f: float = param(0.0, unit='N', doc='nn: modelling error delta_f (constant)')
+    magnitude: float = param(1.0, doc='bias: sigma (N); ramp: slope (N/s); sine: amplitude (N); '
+                             'scale: factor k, tau_tilde = k tau_cmd (-); noise: std (N)')
+    frequency: float = param(1.0, unit='rad/s', doc='sine: angular frequency', lo=0.0)
+    start: float = param(0.0, unit='s', doc='the attack is active for start <= t_k < stop',
+                         lo=0.0)
+    stop: float = param(-1.0, unit='s', doc='end of the active window; -1 = until the end of the '
+                        'run', lo=-1.0)
+    shift: float = param(5.0, unit='s', doc='replay: replays the command of shift seconds '
+                         'earlier', lo=0.0, lo_open=True)
+    dos_mode: str = param('hold', doc='dos: hold the last applied force, or apply zero',
+                          choices=('hold', 'zero'))
+    psi: str = param('tanh', doc='attacker activation Psi (model.md section 3)',
+                     choices=('tanh', 'logistic', 'rbf'))
+    rbf_centers: tuple[float, ...] = param((0.0, 0.0, 0.0, 0.0), doc='rbf: centres, flat, 4 '
+                                           'numbers per centre', length='rbf')
+    rbf_width: float = param(1.0, doc='rbf: width b', lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class AttackerParams:
+    """The fdi_attacker node."""
+
+    attack: AttackParams = field(default_factory=AttackParams)
+
+
+@dataclass(frozen=True)
+class RecorderParams:
+    """The recorder node."""
+
+    output: str = param('', doc='bag directory to create; empty: chosen by the graph script')
+    chunk_size: int = param(262144, unit='B', doc='MCAP chunk size; a crash loses at most the '
+                            'last chunk', lo=4096, hi=1 << 30)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment: the shared settings and each node's own.
+
+    Shared values (``/**``) are the fields up to ``reference``; ``plant``, ``ismc_controller``,
+    ``fdi_attacker`` and ``recorder`` are the node sections.
+    """
+
+    dt: float = param(0.001, unit='s', doc='control period; a whole number of nanoseconds',
+                      lo=0.0, lo_open=True, hi=1.0)
+    duration: float = param(60.0, unit='s', doc='run length; a whole multiple of dt', lo=0.0,
+                            lo_open=True)
+    mode: str = param('lockstep', doc='lockstep (simulation time, bit for bit) or realtime '
+                      '(1/dt wall-clock timer)', choices=('lockstep', 'realtime'))
+    seed: int = param(0, doc='seed of every random generator of the run', lo=0, hi=2**63 - 1)
+    e0: tuple[float, ...] = param((0.5, 0.7, 0.3, -0.1), unit='m, rad, m/s, rad/s',
+                                  doc='initial error e(0); the plant starts at q(0) = e0[0:2], '
+                                  'q_dot(0) = e0[2:4]', length=4)
+    robot: RobotParams = field(default_factory=RobotParams)
+    reference: ReferenceParams = field(default_factory=ReferenceParams)
+    plant: PlantParams = field(default_factory=PlantParams)
+    ismc_controller: ControllerParams = field(default_factory=ControllerParams)
+    fdi_attacker: AttackerParams = field(default_factory=AttackerParams)
+    recorder: RecorderParams = field(default_factory=RecorderParams)
+    name: str = field(default='experiment', metadata={'internal': True})
+
+    @property
+    def dt_ns(self) -> int:
+        """Control period in integer nanoseconds."""
+        return int(round(self.dt * 1e9))
+
+    def n_steps(self, duration: float | None = None) -> int:
+        """Number of control steps k = 0 ... n-1 in ``duration`` (default: the experiment's)."""
+        d = self.duration if duration is None else duration
+        return int(round(d * 1e9)) // self.dt_ns
+
+    def replace(self, **changes: Any) -> Experiment:
+        """A copy with top-level fields replaced (no validation; use the loader for that)."""
+        return dataclasses.replace(self, **changes)
+
+
+def n_features(psi: str, rbf_centers: tuple[float, ...]) -> int:
+    """Number of features n of an activation: 4 for tanh and logistic, one per RBF centre."""
+    return len(rbf_centers) // 4 if psi == 'rbf' else 4
