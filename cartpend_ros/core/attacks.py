@@ -29,6 +29,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from cartpend_ros.core.activations import Activation, make_activation, psi_eval
+from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.params import Experiment
 
 F64 = NDArray[np.float64]
@@ -65,6 +66,10 @@ def pack_attack(exp: Experiment) -> AttackSetup:
     ap[Q_FREQ] = a.frequency
     ap[Q_DELTA] = a.delta_f
     shift = round(a.shift * 1e9) // dt_ns
+    if a.type == 'replay' and shift < 1:
+        # the ring buffer would have no slot (k % 0 inside the compiled loop)
+        msg = f'fdi_attacker.attack.shift = {a.shift:g} s is shorter than dt = {dt_ns / 1e9:g} s'
+        raise InputError(msg)
     ap[Q_SHIFT] = shift
     ap[Q_DOSZERO] = 1.0 if a.dos_mode == 'zero' else 0.0
     ap[Q_DT] = dt_ns / 1e9

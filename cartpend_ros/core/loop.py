@@ -59,7 +59,7 @@ F64 = NDArray[np.float64]
 BASE_COLUMNS = ('t', 'x', 'theta', 'x_dot', 'theta_dot', 'x_ref', 'theta_ref', 'x_dot_ref',
                 'theta_dot_ref', 'effort_cmd', 'effort', 'attack', 'sliding_surface')
 EXTRA_COLUMNS = ('reference_input', 'attack_active', 'delta_r_hat', 'lambda_min_M', 'tau_1',
-                 'tau_2', 'tau_3', 'disturbance')
+                 'tau_2', 'tau_3')
 
 
 def table_columns(n: int) -> tuple[str, ...]:
@@ -98,7 +98,7 @@ def _run_one(n_steps: int, dt_ns: int, model: int, pc: F64, substeps: int, dp: F
     Returns -1, or the first step whose state or force is not finite (rows from there on NaN).
     """
     n = int(cp[P_N])
-    ncol = 13 + n + 8
+    ncol = 13 + n + 7
     row = np.empty(ncol)
     x = x0.copy()
     r = np.zeros(4)
@@ -147,7 +147,6 @@ def _run_one(n_steps: int, dt_ns: int, model: int, pc: F64, substeps: int, dp: F
         row[b + 4] = cout[O_TAU1]
         row[b + 5] = cout[O_TAU2]
         row[b + 6] = cout[O_TAU3]
-        row[b + 7] = wd
         if not np.isfinite(tau) or not np.isfinite(cout[O_S]):
             failed = k
             break

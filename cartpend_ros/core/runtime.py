@@ -1,0 +1,158 @@
+"""Per-node steppers: the compiled step functions of the loop, one object per node.
+
+The ROS 2 nodes are thin adapters over these classes; each method calls exactly the compiled
+function :mod:`cartpend_ros.core.loop` calls at the same point of a step, with the same
+arguments, so the graph in lockstep mode reproduces :func:`~cartpend_ros.core.loop.simulate`
+bit for bit (``test/test_core_runtime.py`` checks it without ROS).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cartpend_ros.core.attacks import A_NOISE, ATTACK_CODES, attack_step, pack_attack
+from cartpend_ros.core.ismc import (
+    N_OUT,
+    P_FF,
+    controller_step,
+    pack_controller,
+    scratch_size,
+    w_hat_view,
+)
+from cartpend_ros.core.model import LINEAR, MODEL_CODES, plant_coefficients, rk4_step
+from cartpend_ros.core.params import Experiment
+from cartpend_ros.core.signals import (
+    DIST_NOISE,
+    STREAM_ATTACK,
+    STREAM_DISTURBANCE,
+    disturbance,
+    noise_sequence,
+    pack_disturbance,
+    pack_reference,
+    reference_input,
+)
+
+F64 = NDArray[np.float64]
+
+
+class _Rk4:
+    """RK4 scratch arrays."""
+
+    def __init__(self) -> None:
+        self.k = [np.empty(4) for _ in range(5)]
+
+
+class ReferenceModel:
+    """The reference model (5) with the nominal parameters, q_d(0) = q_d_dot(0) = 0.
+
+    Both the controller and the plant (for the paper's error-dependent disturbance) own one.
+    """
+
+    def __init__(self, exp: Experiment) -> None:
+        self.nc = plant_coefficients(exp.robot)
+        self.rp = pack_reference(exp.reference)
+        self.dt = exp.dt_ns / 1e9
+        self.r = np.zeros(4)
+        self._s = _Rk4()
+
+    def input(self, t: float) -> float:
+        """T(t) in N."""
+        return float(reference_input(self.rp, t))
+
+    def advance(self, T: float) -> None:
+        """Advance the reference state over one period with T(t_k) held."""
+        k1, k2, k3, k4, tmp = self._s.k
+        rk4_step(LINEAR, self.nc, self.r, T, 0.0, 0.0, self.dt, 1, k1, k2, k3, k4, tmp)
+
+
+class PlantSim:
+    """The plant of (1) or (2) with its disturbance; state x (4,) = [x, theta, x_dot, theta_dot]."""
+
+    def __init__(self, exp: Experiment, n_steps: int) -> None:
+        p = exp.plant
+        self.model = MODEL_CODES[p.model]
+        self.substeps = p.substeps
+        self.pc = plant_coefficients(exp.robot, p.delta_cm, p.delta_cM)
+        self.dp = pack_disturbance(p.disturbance)
+        self.dt = exp.dt_ns / 1e9
+        self.x = np.array(exp.e0, dtype=np.float64)
+        self.ref = ReferenceModel(exp)
+        self.noise = (noise_sequence(exp.seed, STREAM_DISTURBANCE, n_steps)
+                      if self.dp[0] == DIST_NOISE else np.zeros(0))
+        self._s = _Rk4()
+
+    def disturbance(self, k: int, t: float) -> float:
+        """w_d of step k (the paper's uses the plant's own copy of the reference model)."""
+        n_k = float(self.noise[k]) if k < self.noise.shape[0] else 0.0
+        return float(disturbance(self.dp, t, float(self.x[0] - self.ref.r[0]), n_k))
+
+    def advance(self, k: int, t: float, tau: float) -> float:
+        """Integrate over [t_k, t_k + dt] with tau_tilde and omega_k held; returns w_d."""
+        wd = self.disturbance(k, t)
+        k1, k2, k3, k4, tmp = self._s.k
+        rk4_step(self.model, self.pc, self.x, tau, wd, wd, self.dt, self.substeps,
+                 k1, k2, k3, k4, tmp)
+        self.ref.advance(self.ref.input(t))
+        return wd
+
+
+class ControllerRuntime:
+    """The ISMC controller and its own reference model, advanced one step per state sample."""
+
+    def __init__(self, exp: Experiment) -> None:
+        setup = pack_controller(exp)
+        self.cp = setup.cp
+        self.act = setup.act
+        self.cs = setup.cs0.copy()
+        self.n = setup.n
+        self.ref = ReferenceModel(exp)
+        self.feedforward = bool(self.cp[P_FF] != 0.0)
+        self.scratch = np.empty(scratch_size(self.n))
+        self.out = np.empty(N_OUT)
+        self.e = np.empty(4)
+
+    @property
+    def w_hat(self) -> F64:
+        """Current W_hat (n,) (a view into the state)."""
+        return w_hat_view(self.cs, self.n)
+
+    def step(self, k: int, t: float, x: F64) -> tuple[float, float]:
+        """Controller for state sample x_k: returns (tau_cmd, T); outputs in ``self.out``.
+
+        Afterwards ``self.ref.r`` still holds r_k until :meth:`advance_reference` is called.
+        """
+        self.e[:] = x - self.ref.r
+        T = self.ref.input(t)
+        controller_step(k, self.e, self.cp, self.act.kind, self.act.centers, self.act.width,
+                        self.cs, self.scratch, self.out, True)
+        u = float(self.out[0])
+        return ((T + u) if self.feedforward else u), T
+
+    def advance_reference(self, T: float) -> None:
+        """Advance the reference model to t_(k+1)."""
+        self.ref.advance(T)
+
+
+class AttackerRuntime:
+    """The FDI attacker: sigma_k from e_k and the intercepted tau_cmd,k."""
+
+    def __init__(self, exp: Experiment, n_steps: int) -> None:
+        setup = pack_attack(exp)
+        self.ap = setup.ap
+        self.act = setup.act
+        self.ast = setup.as0.copy()
+        self.noise = (noise_sequence(exp.seed, STREAM_ATTACK, n_steps)
+                      if ATTACK_CODES[exp.fdi_attacker.attack.type] == A_NOISE
+                      else np.zeros(0))
+        self.psi = np.empty(max(self.act.n, 1))
+        self.out = np.empty(2)
+        self.e = np.empty(4)
+
+    def step(self, k: int, x: F64, r: F64, tau_cmd: float) -> tuple[float, bool]:
+        """Returns (sigma_k, active) for plant state x_k, reference state r_k and tau_cmd,k."""
+        self.e[:] = x - r
+        n_k = float(self.noise[k]) if k < self.noise.shape[0] else 0.0
+        attack_step(k, self.e, tau_cmd, n_k, self.ap, self.act.kind, self.act.centers,
+                    self.act.width, self.ast, self.psi, self.out)
+        return float(self.out[0]), bool(self.out[1] != 0.0)

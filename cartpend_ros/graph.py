@@ -1,0 +1,400 @@
+"""Start, supervise and stop the ROS 2 graph; then analyse its bag into the run directory.
+
+The one place that knows about domain IDs, discovery ranges, process groups, process death and
+shutdown order. A run:
+
+1. resolves the experiment (file + ``--set``), creates the run directory and writes
+   ``config.yaml`` (the file every node is given with ``--params-file``);
+2. allocates a ``ROS_DOMAIN_ID`` no other run on this machine holds (an exclusive lock file
+   per ID, kept for the whole run) and sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
+   unless the user set it;
+3. starts ``recorder``, ``fdi_attacker``, ``ismc_controller`` and ``plant`` as separate
+   processes, each in its own process group, logging to ``logs/<node>.log``;
+4. follows ``/plant/status`` (progress, ``done``) and the processes: a node that exits early
+   stops the run (exit 1, naming the node, with the tail of its log);
+5. after ``done`` stops plant, controller and attacker (SIGINT, then SIGTERM, then SIGKILL, to
+   their own process groups only), lets the recorder close the bag and exit, and analyses the
+   bag into ``table.csv``, ``metrics.json``, ``figures/`` and ``report.md``.
+
+Ctrl-C (SIGINT) or SIGTERM stop the graph the same way, recorder last, and exit 130 (143).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from cartpend_ros.core.errors import GraphError, InputError
+from cartpend_ros.core.params import Experiment
+
+NODES = ('recorder', 'fdi_attacker', 'ismc_controller', 'plant')  # start order
+STOP_ORDER = ('plant', 'ismc_controller', 'fdi_attacker')  # then the recorder, last
+LOCK_DIR = Path(os.environ.get('CARTPEND_LOCK_DIR', '/tmp/cartpend_ros-domains'))
+READY_TIMEOUT_S = 60.0  # wall time for the graph to match and publish step 0
+RECORDER_CLOSE_S = 30.0  # wall time for the recorder to drain, close and exit after done
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM reached the supervisor."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+# -- domain IDs --------------------------------------------------------------------------------
+@dataclass
+class DomainLease:
+    """An exclusive ROS_DOMAIN_ID for one run (released on close)."""
+
+    domain_id: int
+    fd: IO[str] = field(repr=False)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            self.fd.close()
+
+
+def allocate_domain(lock_dir: Path = LOCK_DIR, first: int = 1, last: int = 101) -> DomainLease:
+    """Lease the first ROS_DOMAIN_ID in [first, last] that no other run on this machine holds.
+
+    Each ID is an ``flock``-ed file in ``lock_dir``; the lock dies with the process that holds
+    it, so a crashed run never keeps its ID. Starts at a PID-dependent offset so concurrent
+    starts rarely contend.
+    """
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    ids = list(range(first, last + 1))
+    off = os.getpid() % len(ids)
+    for d in ids[off:] + ids[:off]:
+        f = open(lock_dir / f'{d}.lock', 'a')  # noqa: SIM115 (held for the run)
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        return DomainLease(d, f)
+    raise GraphError(f'no free ROS_DOMAIN_ID in {first}..{last} (locks in {lock_dir})')
+
+
+def graph_environment(domain_id: int, base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of every node of a run: own domain, localhost discovery, Fast DDS."""
+    env = dict(os.environ if base is None else base)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    env['PYTHONUNBUFFERED'] = '1'
+    env['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'  # a node's last words reach its log
+    env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+    return env
+
+
+# -- executables -------------------------------------------------------------------------------
+def node_command(name: str) -> list[str]:
+    """How to start executable ``name``: the venv's console script, else the ament index
+    (``<prefix>/lib/cartpend_ros/<name>``, as ``ros2 run`` resolves it), else ``python -m``."""
+    exe = Path(sys.executable).parent / name
+    if exe.is_file() and os.access(exe, os.X_OK):
+        return [str(exe)]
+    try:
+        from ament_index_python.packages import get_package_prefix
+
+        exe = Path(get_package_prefix('cartpend_ros')) / 'lib' / 'cartpend_ros' / name
+        if exe.is_file():
+            return [str(exe)]
+    except (ImportError, LookupError, ValueError):
+        pass
+    module = {'ismc_controller': 'controller', 'fdi_attacker': 'attacker'}.get(name, name)
+    return [sys.executable, '-m', f'cartpend_ros.nodes.{module}']
+
+
+# -- processes ---------------------------------------------------------------------------------
+@dataclass
+class NodeProcess:
+    """One node of the graph, in its own process group."""
+
+    name: str
+    popen: subprocess.Popen[bytes]
+    log: Path
+    killed: bool = False
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def signal_group(self, sig: int) -> None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.popen.pid, sig)
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL to this node's process group; its exit code."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0),
+                          (signal.SIGKILL, 3.0)):
+            if not self.alive():
+                break
+            if sig == signal.SIGKILL:
+                self.killed = True
+            self.signal_group(sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.popen.wait(wait)
+        return self.popen.wait()
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            text = self.log.read_text(errors='replace').splitlines()
+        except OSError:
+            return ''
+        return '\n'.join(text[-lines:])
+
+
+def start_node(name: str, params_file: Path, logdir: Path, env: dict[str, str],
+               extra: Sequence[str] = ()) -> NodeProcess:
+    """Start executable ``name`` with the run's parameters file, in a new process group."""
+    logdir.mkdir(parents=True, exist_ok=True)
+    log = logdir / f'{name}.log'
+    cmd = [*node_command(name), '--ros-args', '--params-file', str(params_file), *extra]
+    with open(log, 'wb') as f:
+        popen = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=f,
+                                 stderr=subprocess.STDOUT, start_new_session=True)
+    return NodeProcess(name, popen, log)
+
+
+# -- status listener ---------------------------------------------------------------------------
+class StatusListener:
+    """A small rclpy node in the supervisor, in the run's domain, following /plant/status."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+
+        from cartpend_ros.nodes.common import LATCHED_QOS
+
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        self.ctx = Context()
+        rclpy.init(args=[], context=self.ctx, domain_id=domain_id)
+        self.node = rclpy.create_node('cartpend_supervisor', context=self.ctx,
+                                      enable_rosout=False)
+        self.step = -1
+        self.n_steps = 0
+        self.done = False
+        self.error = False
+        self.node.create_subscription(JointState, '/plant/status', self._on_status, LATCHED_QOS)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def _on_status(self, msg: Any) -> None:
+        p = msg.position
+        self.step, self.n_steps = int(p[0]), int(p[1])
+        self.done = self.done or p[2] != 0.0
+        self.error = self.error or p[7] != 0.0
+
+    def spin(self, timeout: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def close(self) -> None:
+        import rclpy
+
+        with contextlib.suppress(Exception):
+            self.executor.shutdown()
+            self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+# -- the run -----------------------------------------------------------------------------------
+@dataclass
+class GraphRun:
+    """What a finished (or failed) graph run left behind."""
+
+    rundir: Path
+    bag: Path
+    exit_code: int
+    message: str = ''
+    node_codes: dict[str, int | None] = field(default_factory=dict)
+
+
+def _progress(step: int, n: int, dt: float, tty: bool, last: list[float]) -> None:
+    now = time.monotonic()
+    if n <= 0 or step < 0 or now - last[0] < (0.2 if tty else 5.0):
+        return
+    last[0] = now
+    msg = f'  t = {step * dt:8.2f} s of {n * dt:.2f} s ({100.0 * step / n:5.1f} %)'
+    print(('\r' + msg) if tty else msg, end='' if tty else '\n', file=sys.stderr, flush=True)
+
+
+def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True,
+                         quiet: bool = False) -> GraphRun:
+    """Run ``exp`` through the real graph into ``rundir`` (which holds ``config.yaml``).
+
+    Returns the :class:`GraphRun`; raises :class:`Interrupted` on SIGINT/SIGTERM after the graph
+    has been stopped cleanly (the bag is closed and readable).
+    """
+    from cartpend_ros.experiment import dump_experiment
+
+    config = rundir / 'config.yaml'
+    if not config.exists():
+        config.write_text(dump_experiment(exp))
+    bag = rundir / 'bag'
+    lease = allocate_domain()
+    env = graph_environment(lease.domain_id)
+    procs: dict[str, NodeProcess] = {}
+    listener: StatusListener | None = None
+    tty = sys.stderr.isatty() and not quiet
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        raise Interrupted(signum)
+
+    result = GraphRun(rundir, bag, 1)
+    try:
+        for s in old:
+            signal.signal(s, on_signal)
+        runtime = ['-p', f'graph.attacker:={"true" if attacker else "false"}',
+                   '-p', f'graph.name:={exp.name}']
+        for name in NODES:
+            if name == 'fdi_attacker' and not attacker:
+                continue
+            extra = list(runtime)
+            if name == 'recorder':
+                extra += ['-p', f'recorder:output:={bag}']  # node-specific: beats the file
+            if name == 'ismc_controller' and not attacker:
+                extra += ['-r', 'effort_cmd:=effort']
+            procs[name] = start_node(name, config, rundir / 'logs', env, extra)
+        listener = StatusListener(lease.domain_id)
+        result = _supervise(exp, procs, listener, tty, quiet)
+        result.rundir, result.bag = rundir, bag
+    except Interrupted:
+        _stop_all(procs)
+        raise
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        _stop_all(procs)
+        if listener is not None:
+            listener.close()
+        if any(p.killed for p in procs.values()):
+            _clean_shm(env)
+        lease.close()
+        result.node_codes = {n: p.popen.poll() for n, p in procs.items()}
+    return result
+
+
+def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusListener,
+               tty: bool, quiet: bool) -> GraphRun:
+    t0 = time.monotonic()
+    last = [0.0]
+    n = exp.n_steps()
+    recorder = procs['recorder']
+    while True:
+        listener.spin(0.05)
+        for p in procs.values():
+            code = p.popen.poll()
+            if code is None:
+                continue
+            if p is recorder and listener.done:
+                break  # the recorder exits by itself once the bag is complete
+            return _failure(procs, p, code, listener)
+        if listener.error:
+            plant = procs['plant']
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                plant.popen.wait(5.0)
+            return _failure(procs, plant, plant.popen.poll(), listener)
+        if not quiet:
+            _progress(listener.step, n, exp.dt, tty, last)
+        if listener.done:
+            break
+        if listener.step < 0 and time.monotonic() - t0 > READY_TIMEOUT_S:
+            waiting = ', '.join(p.name for p in procs.values())
+            raise GraphError(f'the graph did not start within {READY_TIMEOUT_S:.0f} s '
+                             f'(nodes: {waiting}); see {recorder.log.parent}')
+    if tty:
+        print(file=sys.stderr)
+    for name in STOP_ORDER:
+        if name in procs:
+            procs[name].stop()
+    try:
+        code = recorder.popen.wait(RECORDER_CLOSE_S)
+    except subprocess.TimeoutExpired:
+        code = recorder.stop()
+    if code != 0:
+        return GraphRun(Path(), Path(), 1, f'recorder exited with {code}:\n{recorder.tail()}')
+    return GraphRun(Path(), Path(), 0, f'{n} steps in {time.monotonic() - t0:.1f} s')
+
+
+def _failure(procs: dict[str, NodeProcess], p: NodeProcess, code: int | None,
+             listener: StatusListener) -> GraphRun:
+    _stop_all(procs)
+    what = f'exited with code {code}' if code is not None else 'reported a failure'
+    if listener.error and p.name == 'plant':
+        what = 'stopped the run'
+    msg = (f'node {p.name!r} {what} at step {max(listener.step, 0)}; last lines of {p.log}:\n'
+           f'{p.tail()}')
+    return GraphRun(Path(), Path(), 2 if code == 2 else 1, msg)
+
+
+def _stop_all(procs: dict[str, NodeProcess]) -> None:
+    for name in (*STOP_ORDER, 'recorder'):
+        if name in procs:
+            procs[name].stop()
+
+
+def _clean_shm(env: dict[str, str]) -> None:
+    """Remove the shared-memory segments Fast DDS leaves behind for killed processes."""
+    fastdds = shutil.which('fastdds', path=str(Path(sys.executable).parent))
+    if fastdds:
+        with contextlib.suppress(OSError, subprocess.SubprocessError):
+            subprocess.run([fastdds, 'shm', 'clean'], env=env, capture_output=True, timeout=30,
+                           check=False)
+
+
+# -- the command -------------------------------------------------------------------------------
+def run_graph(args: Any) -> int:
+    """``cartpend run CONFIG [--duration S] [--mode M] [--set ...] [--out DIR]``."""
+    from cartpend_ros.analysis.rundir import new_run_dir
+    from cartpend_ros.experiment import load_experiment, parse_override
+
+    overrides: dict[str, object] = dict(parse_override(s) for s in (args.set or []))
+    if getattr(args, 'duration', None) is not None:
+        overrides['duration'] = float(args.duration)
+    if getattr(args, 'mode', None):
+        overrides['mode'] = args.mode
+    exp = load_experiment(args.config, overrides)
+    rundir = new_run_dir(args.out, exp.name)
+    print(f'run directory: {rundir}', file=sys.stderr)
+    try:
+        res = run_experiment_graph(exp, rundir, attacker=not getattr(args, 'no_attacker', False))
+    except Interrupted as exc:
+        print(f'\ninterrupted ({exc}); graph stopped, bag closed in {rundir / "bag"}',
+              file=sys.stderr)
+        return 130 if exc.signum == signal.SIGINT else 143
+    if res.exit_code != 0:
+        print(f'error: {res.message}', file=sys.stderr)
+        return res.exit_code
+    print(f'graph: {res.message}', file=sys.stderr)
+    return analyze_into(res.bag, rundir)
+
+
+def analyze_into(bag: Path, rundir: Path) -> int:
+    """Read the bag of a run and write its table, metrics, figures and report into rundir."""
+    from cartpend_ros.analysis.bag import read_bag
+    from cartpend_ros.analysis.rundir import write_run_dir
+
+    data = read_bag(bag)
+    for w in data.warnings:
+        print(f'warning: {w}', file=sys.stderr)
+    write_run_dir(rundir, data.experiment, data.columns, extra_notes=data.warnings)
+    print(f'wrote {rundir}', file=sys.stderr)
+    return 0
+
+
+__all__ = ['GraphError', 'InputError', 'allocate_domain', 'run_experiment_graph', 'run_graph']

@@ -1,0 +1,190 @@
+"""What the four nodes share: experiment loading, QoS, the readiness handshake, shutdown.
+
+Readiness (interfaces.md, lockstep protocol): no step may be published before every
+publisher and subscription of the graph has matched its peers, the recorder's included. Each
+node checks its own endpoints from both sides (its subscriptions see a publisher; its
+publishers see as many subscribers as the graph has for that topic) and then announces its name
+on ``/graph/ready`` (transient-local, so a late plant still hears it). The plant, the time
+master, starts step 0 once it has heard every peer and its own endpoints have matched.
+
+Runtime parameters that are not part of the experiment: ``graph.attacker`` (bool, default true;
+false when the controller publishes ``/effort`` itself) and ``graph.recorder`` (bool, default
+true), ``graph.name`` (the experiment's name, for the bag's metadata).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.task import Future
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from cartpend_ros.core.errors import CartpendError, InputError
+from cartpend_ros.core.params import Experiment
+from cartpend_ros.nodes.messages import READY_TOPIC
+
+# Reliable and keep-all: a slow subscriber (the recorder) slows the loop instead of losing data.
+DATA_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL,
+                      durability=DurabilityPolicy.VOLATILE)
+LATCHED_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST, depth=16,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RUNTIME_PARAMETERS = ('use_sim_time', 'graph.attacker', 'graph.recorder', 'graph.name')
+
+
+def params_files(argv: Sequence[str]) -> list[str]:
+    """Paths given with ``--params-file`` among the ROS arguments."""
+    out = []
+    for i, a in enumerate(argv):
+        if a == '--params-file' and i + 1 < len(argv):
+            out.append(argv[i + 1])
+    return out
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, (str, bool, int, float)):
+        return v
+    return list(v)
+
+
+class GraphNode(Node):
+    """Base of the four nodes: validated experiment, readiness handshake, exit code."""
+
+    def __init__(self, node_name: str, argv: Sequence[str]) -> None:
+        super().__init__(node_name, allow_undeclared_parameters=True,
+                         automatically_declare_parameters_from_overrides=True)
+        self.exit_code: int | None = None
+        self.done = Future()
+        self.with_attacker = bool(self._runtime('graph.attacker', True))
+        self.with_recorder = bool(self._runtime('graph.recorder', True))
+        self.exp, self.file_experiment = self._load_experiment(node_name, argv)
+        self.n_steps = self.exp.n_steps()
+        self._ready_checks: list[tuple[str, Callable[[], int], int]] = []
+        self._ready_pub = self.create_publisher(String, READY_TOPIC, LATCHED_QOS)
+        self._ready_timer: Any = None
+        self._ready_sent = False
+        self._waiting_logged = 0
+
+    # -- experiment ---------------------------------------------------------------------
+    def _runtime(self, name: str, default: Any) -> Any:
+        if self.has_parameter(name):
+            return self.get_parameter(name).value
+        return default
+
+    def _load_experiment(self, node_name: str, argv: Sequence[str]
+                         ) -> tuple[Experiment, Experiment | None]:
+        from cartpend_ros.experiment import experiment_from_node_parameters, load_experiment
+
+        whole = None
+        for path in params_files(argv):
+            whole = load_experiment(path)  # validates the whole file, every node's section
+        names = self.list_parameters([], 0).names
+        values = {n: _plain(self.get_parameter(n).value) for n in names
+                  if n not in RUNTIME_PARAMETERS}
+        name = str(self._runtime('graph.name', whole.name if whole is not None else 'experiment'))
+        if whole is not None:
+            whole = replace(whole, name=name)
+        return experiment_from_node_parameters(node_name, values, name=name), whole
+
+    # -- readiness ------------------------------------------------------------------------
+    def expect_subscribers(self, pub: Any, count: int) -> None:
+        """Before readiness, ``pub`` must see at least ``count`` subscriptions."""
+        if count > 0:
+            self._ready_checks.append((f'{pub.topic_name} subscribers', pub.get_subscription_count,
+                                       count))
+
+    def expect_publisher(self, sub: Any, count: int = 1) -> None:
+        """Before readiness, ``sub`` must see at least ``count`` publishers."""
+        if count > 0:
+            self._ready_checks.append((f'{sub.topic_name} publishers', sub.get_publisher_count,
+                                       count))
+
+    def start_readiness(self) -> None:
+        """Poll the endpoint checks (20 ms timer) and announce readiness once they hold."""
+        self._ready_timer = self.create_timer(0.02, self._check_ready)
+
+    def missing_endpoints(self) -> list[str]:
+        """Checks that do not hold yet, e.g. ``'/effort subscribers 1/2'``."""
+        return [f'{what} {f()}/{n}' for what, f, n in self._ready_checks if f() < n]
+
+    def _check_ready(self) -> None:
+        missing = self.missing_endpoints()
+        if missing:
+            self._waiting_logged += 1
+            if self._waiting_logged % 250 == 0:  # every 5 s
+                self.get_logger().info('waiting for peers: ' + ', '.join(missing))
+            return
+        if not self._ready_sent:
+            self._ready_sent = True
+            self._ready_pub.publish(String(data=self.get_name()))
+        if self.peers_ready():
+            self._ready_timer.cancel()
+            self.on_ready()
+
+    def peers_ready(self) -> bool:
+        """Whether the node may start (the plant also waits for the other nodes)."""
+        return True
+
+    def on_ready(self) -> None:
+        """Called once, when every endpoint has matched."""
+
+    # -- ending ---------------------------------------------------------------------------
+    def close(self) -> None:
+        """Release what the node holds (the recorder closes its bag) before destruction."""
+
+    def finish(self, code: int, message: str = '') -> None:
+        """End spinning with an exit code (0 done, 1 failure)."""
+        if message:
+            (self.get_logger().error if code else self.get_logger().info)(message)
+        if self.exit_code is None:
+            self.exit_code = code
+            self.done.set_result(code)
+
+
+def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] | None = None
+             ) -> int:
+    """The Jazzy node main: init, build, spin until done, destroy, try_shutdown.
+
+    Bad configuration exits 2 with one ``error:`` line; a node that fails (non-finite values,
+    a silent peer) exits 1; Ctrl-C and external shutdown exit 0 after a clean teardown.
+    """
+    from rclpy.experimental import EventsExecutor
+
+    argv = list(sys.argv if args is None else args)
+    rclpy.init(args=argv)
+    node: GraphNode | None = None
+    code = 0
+    try:
+        try:
+            node = factory(argv)
+        except InputError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 2
+        except CartpendError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 1
+        executor = EventsExecutor()
+        executor.add_node(node)
+        # spin_once in a loop, not spin_until_future_complete: this EventsExecutor never
+        # returns from the latter on SIGINT/SIGTERM (measured), and the loop lets Python's
+        # signal handling run between events.
+        while not node.done.done() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+        code = node.exit_code or 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+        if node is not None and node.exit_code:
+            code = node.exit_code
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,81 @@
+"""``ismc_controller``: reference model + adaptive integral sliding-mode controller.
+
+Answers each ``/joint_states`` sample k with ``/reference`` k, ``/effort_cmd`` k and
+``/ismc/state`` k, computed by :class:`~cartpend_ros.core.runtime.ControllerRuntime` (the
+compiled step of the offline loop). Without an attacker, remap ``effort_cmd:=effort``.
+A non-finite command is never published: the node reports it and exits 1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from sensor_msgs.msg import JointState
+
+from cartpend_ros.core.runtime import ControllerRuntime
+from cartpend_ros.nodes.common import DATA_QOS, GraphNode, run_node
+from cartpend_ros.nodes.messages import CART, JOINTS, fill_state, ismc_labels, joint_state, stamp_ns
+
+
+class ControllerNode(GraphNode):
+    """Controller node (see module docstring)."""
+
+    def __init__(self, argv: Sequence[str]) -> None:
+        super().__init__('ismc_controller', argv)
+        self.ctrl = ControllerRuntime(self.exp)
+        self.dt_ns = self.exp.dt_ns
+        self.k = 0
+        self.x = np.empty(4)
+        self.ref_msg = joint_state(JOINTS)
+        self.cmd_msg = joint_state(CART)
+        self.state_msg = joint_state(ismc_labels(self.ctrl.n))
+        self.ref_pub = self.create_publisher(JointState, '/reference', DATA_QOS)
+        self.cmd_pub = self.create_publisher(JointState, '/effort_cmd', DATA_QOS)
+        self.state_pub = self.create_publisher(JointState, '/ismc/state', DATA_QOS)
+        self.js_sub = self.create_subscription(JointState, '/joint_states', self.on_state,
+                                               DATA_QOS)
+        R = int(self.with_recorder)
+        self.expect_subscribers(self.ref_pub, int(self.with_attacker) + R)
+        self.expect_subscribers(self.cmd_pub, 1 + R)  # attacker, or the plant when remapped
+        self.expect_subscribers(self.state_pub, R)
+        self.expect_publisher(self.js_sub)
+        self.start_readiness()
+
+    def on_state(self, msg: JointState) -> None:
+        if self.exit_code is not None:
+            return
+        t_ns = stamp_ns(msg.header.stamp)
+        k = self.k
+        if t_ns != k * self.dt_ns:
+            self.finish(1, f'/joint_states stamped {t_ns} ns, expected step {k} '
+                        f'({k * self.dt_ns} ns): a sample was lost or reordered')
+            return
+        x = self.x
+        x[0], x[1] = msg.position[0], msg.position[1]
+        x[2], x[3] = msg.velocity[0], msg.velocity[1]
+        t = t_ns / 1e9
+        tau_cmd, T = self.ctrl.step(k, t, x)
+        out = self.ctrl.out
+        if not math.isfinite(tau_cmd):
+            self.finish(1, f'non-finite control at step {k} (t = {t:.9g} s): not published')
+            return
+        r = self.ctrl.ref.r
+        self.ref_pub.publish(fill_state(self.ref_msg, t_ns, (r[0], r[1]), (r[2], r[3]),
+                                        (T, 0.0)))
+        self.cmd_pub.publish(fill_state(self.cmd_msg, t_ns, (), (), (tau_cmd,)))
+        w = self.ctrl.w_hat
+        values = [out[4], *w.tolist(), out[6], out[7], out[1], out[2], out[3]]
+        self.state_pub.publish(fill_state(self.state_msg, t_ns, values))
+        self.ctrl.advance_reference(T)
+        self.k = k + 1
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console script ``ismc_controller``."""
+    return run_node(ControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,214 @@
+"""``plant``: the cart-pendulum simulator and time master of the graph.
+
+Lockstep (default): publishes ``/joint_states`` and ``/clock`` for step k, waits for ``/effort``
+stamped t_k, integrates one period (RK4, zero-order hold) and publishes step k+1; after step
+n-1 it announces ``done`` on ``/plant/status``. A watchdog timer (steady clock) ends the run
+with exit 1 when ``/effort`` stays silent for ``plant.effort_timeout`` seconds.
+
+Realtime: a steady-clock timer at 1/dt integrates with the latest effort held; the latency from
+publishing ``/joint_states`` k to receiving ``/effort`` k, and every late or missing command,
+are measured and published per step on ``/plant/status``; after ``plant.missed_limit`` misses
+in a row the safe action (zero force or hold) is applied and flagged.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from cartpend_ros.core.runtime import PlantSim
+from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, GraphNode, run_node
+from cartpend_ros.nodes.messages import (
+    JOINTS,
+    READY_TOPIC,
+    STATUS_LABELS,
+    clock,
+    fill_state,
+    joint_state,
+    stamp_ns,
+)
+
+PROGRESS_EVERY = 1000  # steps between progress reports on /plant/status (lockstep)
+
+
+class PlantNode(GraphNode):
+    """Plant simulator node (see module docstring)."""
+
+    def __init__(self, argv: Sequence[str]) -> None:
+        super().__init__('plant', argv)
+        exp = self.exp
+        self.dt_ns = exp.dt_ns
+        self.sim = PlantSim(exp, self.n_steps)
+        self.realtime = exp.mode == 'realtime'
+        self.k = 0  # the step whose state was published last
+        self.applied = 0.0  # force applied over the previous step
+        self.js = joint_state(JOINTS)
+        self.clk = Clock()
+        self.status = joint_state(STATUS_LABELS)
+        self.js_pub = self.create_publisher(JointState, '/joint_states', DATA_QOS)
+        self.clock_pub = self.create_publisher(Clock, '/clock', DATA_QOS)
+        self.status_pub = self.create_publisher(JointState, '/plant/status', LATCHED_QOS)
+        self.effort_sub = self.create_subscription(JointState, '/effort', self.on_effort,
+                                                   DATA_QOS)
+        self.peers = {'ismc_controller'}
+        if self.with_attacker:
+            self.peers.add('fdi_attacker')
+        if self.with_recorder:
+            self.peers.add('recorder')
+        self.heard: set[str] = set()
+        self.ready_sub = self.create_subscription(String, READY_TOPIC, self.on_peer_ready,
+                                                  LATCHED_QOS)
+        self.expect_subscribers(self.js_pub, 1 + int(self.with_attacker) + int(self.with_recorder))
+        self.expect_subscribers(self.clock_pub, int(self.with_recorder))
+        self.expect_subscribers(self.status_pub, int(self.with_recorder))
+        self.expect_publisher(self.effort_sub)
+        self.steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.started = False
+        self.last_publish = time.monotonic()
+        # realtime bookkeeping
+        self.late = 0
+        self.missing = 0
+        self.in_a_row = 0
+        self.safe = False
+        self.pending: float | None = None  # effort of step k, if it arrived on time
+        self.pub_time = 0.0
+        self.latency = math.nan
+        self.stray = 0
+        self.start_readiness()
+
+    # -- start ------------------------------------------------------------------------------
+    def on_peer_ready(self, msg: String) -> None:
+        self.heard.add(msg.data)
+
+    def peers_ready(self) -> bool:
+        return self.peers <= self.heard
+
+    def on_ready(self) -> None:
+        self.started = True
+        self.get_logger().info(f'graph ready; {self.exp.mode} run of {self.n_steps} steps')
+        if self.n_steps == 0:
+            self.publish_status(done=True)
+            return
+        self.publish_step()
+        if self.realtime:
+            self.timer = self.create_timer(self.exp.dt, self.on_tick, clock=self.steady)
+        else:
+            self.watchdog = self.create_timer(0.1, self.on_watchdog, clock=self.steady)
+
+    # -- stepping -------------------------------------------------------------------------
+    def publish_step(self) -> None:
+        """Publish the state of step self.k (and /clock)."""
+        x = self.sim.x
+        t_ns = self.k * self.dt_ns
+        fill_state(self.js, t_ns, (x[0], x[1]), (x[2], x[3]), (self.applied, 0.0))
+        self.pub_time = time.monotonic()
+        self.last_publish = self.pub_time
+        self.js_pub.publish(self.js)
+        self.clock_pub.publish(clock(self.clk, t_ns))
+        if not self.realtime and self.k % PROGRESS_EVERY == 0:
+            self.publish_status()
+
+    def integrate(self, tau: float) -> None:
+        """Advance from step k to k+1 with tau_tilde_k held."""
+        k = self.k
+        self.sim.advance(k, (k * self.dt_ns) / 1e9, tau)
+        self.applied = tau
+        self.k = k + 1
+
+    def on_effort(self, msg: JointState) -> None:
+        t_ns = stamp_ns(msg.header.stamp)
+        if not self.started or self.exit_code is not None:
+            return
+        if len(msg.effort) < 1 or not math.isfinite(msg.effort[0]):
+            self.publish_status(error=True)
+            self.finish(1, f'/effort of t = {t_ns / 1e9:.9g} s is not a finite force')
+            return
+        if self.realtime:
+            self.on_effort_realtime(t_ns, float(msg.effort[0]))
+            return
+        if t_ns != self.k * self.dt_ns or self.k >= self.n_steps:
+            self.stray += 1
+            self.get_logger().warning(f'ignored /effort stamped {t_ns} ns at step {self.k}')
+            return
+        self.integrate(float(msg.effort[0]))
+        if self.k >= self.n_steps:
+            self.publish_status(done=True)
+            self.get_logger().info(f'done: {self.n_steps} steps')
+            self.watchdog.cancel()
+            return
+        self.publish_step()
+
+    def on_watchdog(self) -> None:
+        if self.k >= self.n_steps or self.exit_code is not None:
+            return
+        silent = time.monotonic() - self.last_publish
+        if silent > self.exp.plant.effort_timeout:
+            self.publish_status(error=True)
+            self.finish(1, f'/effort silent for {silent:.1f} s at step {self.k} '
+                        f'(t = {self.k * self.dt_ns / 1e9:.9g} s)')
+
+    # -- realtime -------------------------------------------------------------------------
+    def on_effort_realtime(self, t_ns: int, tau: float) -> None:
+        k_msg = t_ns // self.dt_ns
+        if k_msg == self.k and self.pending is None:
+            self.pending = tau
+            self.latency = time.monotonic() - self.pub_time
+        elif k_msg < self.k:
+            # arrived after the plant's next step: late, no longer missing
+            self.late += 1
+            self.missing -= 1
+
+    def on_tick(self) -> None:
+        if self.k >= self.n_steps or self.exit_code is not None:
+            return
+        if self.pending is not None:
+            tau = self.pending
+            self.in_a_row = 0
+            self.safe = False
+        else:
+            self.missing += 1
+            self.in_a_row += 1
+            if self.in_a_row >= self.exp.plant.missed_limit:
+                if not self.safe:
+                    self.get_logger().warning(
+                        f'{self.in_a_row} commands missed in a row: safe action '
+                        f'{self.exp.plant.safe_action!r}')
+                self.safe = True
+            hold = self.applied
+            tau = 0.0 if (self.safe and self.exp.plant.safe_action == 'zero') else hold
+        self.publish_status()  # status of step k: its latency, counters, safe action
+        self.pending = None
+        self.latency = math.nan
+        self.integrate(tau)
+        if self.k >= self.n_steps:
+            self.timer.cancel()
+            self.publish_status(done=True)
+            self.get_logger().info(f'done: {self.n_steps} steps, {self.late} late, '
+                                   f'{self.missing} missing')
+            return
+        self.publish_step()
+
+    # -- status ---------------------------------------------------------------------------
+    def publish_status(self, *, done: bool = False, error: bool = False) -> None:
+        """[step, n_steps, done, late, missing, safe_action, latency (s), error]."""
+        k = min(self.k, max(self.n_steps - 1, 0)) if not done else self.n_steps
+        values = (float(self.k), float(self.n_steps), float(done), float(self.late),
+                  float(self.missing), float(self.safe), self.latency, float(error))
+        fill_state(self.status, k * self.dt_ns, values)
+        self.status_pub.publish(self.status)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console script ``plant``."""
+    return run_node(PlantNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

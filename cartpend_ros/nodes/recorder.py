@@ -1,0 +1,170 @@
+"""``recorder``: every topic of the graph into a rosbag2 bag (version 9, MCAP storage).
+
+Subscriptions are raw (serialized CDR), written unchanged with ``rosbags``; each message's log
+time is its simulation stamp (read from the CDR header without deserializing). The resolved
+experiment (YAML) is the first message, on ``/experiment``, in a chunk of its own, and the
+package version, git revision and seed go into the bag's metadata. Chunks are closed every
+``recorder.chunk_size`` bytes and flushed to disk, so a crash loses at most the last chunk
+(``rosbags`` writes ``metadata.yaml`` and the MCAP summary only at close; ``cartpend analyze``
+salvages a bag without them).
+
+When the plant announces ``done``, the recorder waits until every per-step topic holds one
+message per step (or a grace period passes), closes the bag, reports the check and exits.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from cartpend_ros.core.errors import InputError
+from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, GraphNode, run_node
+from cartpend_ros.nodes.messages import (
+    EXPERIMENT_TOPIC,
+    PER_STEP_TOPICS,
+    TOPICS,
+    raw_stamp_ns,
+)
+
+GRACE_S = 10.0  # after done: wall time to wait for in-flight messages
+
+
+def git_revision() -> str:
+    """Git revision of the package source, or 'unknown'."""
+    try:
+        out = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5, check=False)
+        return out.stdout.strip() or 'unknown'
+    except (OSError, subprocess.SubprocessError):
+        return 'unknown'
+
+
+def package_version() -> str:
+    """Installed version of cartpend_ros."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version('cartpend_ros')
+    except PackageNotFoundError:
+        return 'unknown'
+
+
+class RecorderNode(GraphNode):
+    """Recorder node (see module docstring)."""
+
+    def __init__(self, argv: Sequence[str]) -> None:
+        super().__init__('recorder', argv)
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+
+        from cartpend_ros.experiment import dump_experiment
+
+        exp = self.file_experiment or self.exp
+        out = self.exp.recorder.output or (
+            f'bags/{datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")}-{exp.name}')
+        self.path = Path(out)
+        if self.path.exists():
+            raise InputError(f'recorder.output: {self.path} exists; refusing to overwrite it')
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.chunk_size = self.exp.recorder.chunk_size
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.writer: Any = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.set_custom_data('cartpend_ros.version', package_version())
+        self.writer.set_custom_data('cartpend_ros.git_revision', git_revision())
+        self.writer.set_custom_data('cartpend_ros.seed', str(exp.seed))
+        self.writer.set_custom_data('cartpend_ros.experiment', exp.name)
+        self.writer.set_custom_data('cartpend_ros.n_steps', str(self.n_steps))
+        self.writer.open()
+        self.storage = self.writer.storage
+        self.topics = [t for t in TOPICS
+                       if self.with_attacker or t not in ('/effort_cmd', '/attack/signal')]
+        conn = self.writer.add_connection(EXPERIMENT_TOPIC, 'std_msgs/msg/String',
+                                          typestore=typestore)
+        from rclpy.serialization import serialize_message
+        from std_msgs.msg import String
+
+        self.writer.write(conn, 0, serialize_message(String(data=dump_experiment(exp))))
+        self.conns = {t: self.writer.add_connection(t, TOPICS[t], typestore=typestore)
+                      for t in self.topics}
+        self._flush_chunk()
+        self.counts = dict.fromkeys(self.topics, 0)
+        self.subs = []
+        for t in self.topics:
+            msg_type = Clock if t == '/clock' else JointState
+            qos = LATCHED_QOS if t == '/plant/status' else DATA_QOS
+            sub = self.create_subscription(msg_type, t, self._callback(t), qos, raw=True)
+            self.subs.append(sub)
+            if t != '/plant/status':
+                self.expect_publisher(sub)
+        self.done_at: float | None = None
+        self.closed = False
+        self.steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.timer = self.create_timer(0.05, self.on_timer, clock=self.steady)
+        self.start_readiness()
+
+    def _callback(self, topic: str) -> Any:
+        conn = self.conns[topic]
+        write = self.writer.write
+        counts = self.counts
+        status = topic == '/plant/status'
+
+        def cb(data: bytes) -> None:
+            if self.closed:
+                return
+            write(conn, raw_stamp_ns(data), data)
+            counts[topic] += 1
+            if self.storage.chunk.bio.tell() >= self.chunk_size:
+                self._flush_chunk()
+            if status and self.done_at is None:
+                msg = deserialize_message(data, JointState)
+                if msg.position[2] != 0.0:  # done
+                    self.done_at = time.monotonic()
+
+        return cb
+
+    def _flush_chunk(self) -> None:
+        if self.storage.chunk.bio.tell():
+            self.storage.close_chunk()
+        self.storage.bio.flush()
+
+    def complete(self) -> bool:
+        """Every per-step topic holds one message per step."""
+        return all(self.counts[t] >= self.n_steps for t in PER_STEP_TOPICS if t in self.counts)
+
+    def on_timer(self) -> None:
+        if self.done_at is None or self.closed:
+            return
+        if self.complete() or time.monotonic() - self.done_at > GRACE_S:
+            self.close()
+            bad = {t: self.counts[t] for t in PER_STEP_TOPICS
+                   if t in self.counts and self.counts[t] != self.n_steps}
+            if bad:
+                self.finish(1, f'bag {self.path} incomplete: expected {self.n_steps} messages '
+                            f'per step topic, got {bad}')
+            else:
+                self.finish(0, f'bag {self.path} closed: every topic has one message per step '
+                            f'({self.n_steps} steps)')
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.writer.close()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console script ``recorder``."""
+    return run_node(RecorderNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

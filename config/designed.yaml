@@ -1,0 +1,165 @@
+# cartpend_ros experiment: the paper's Section 4 scenario with designed gains.
+#
+# Same as paper.yaml (see there and model.md), except the controller: L = B⁺ (LB = 1) and an LMI
+# gain with decay 0.5 (model.md section 5, `cartpend design config/paper.yaml --decay 0.5`).
+#
+# One file, every node: it is a ROS 2 parameters file (--ros-args --params-file) for plant,
+# ismc_controller, fdi_attacker and recorder at once, and `cartpend sim|run` read it the same way.
+# Shared values sit under /**, each node's own under its name; nested mappings are dotted names
+# (plant.disturbance.type). Units in the comment beside each value (- = dimensionless; the
+# alternatives of a choice are listed instead). Doubles always carry a decimal point (0.001,
+# 1.0e-3, 60.0): rcl reads 60 as an integer and 1e-3 differently from PyYAML.
+# docs/parameters.md lists every parameter with its range.
+
+/**:
+  ros__parameters:
+    # control period; a whole number of nanoseconds
+    dt: 0.001  # s
+    # run length; a whole multiple of dt
+    duration: 60.0  # s
+    # lockstep (simulation time, bit for bit) or realtime (1/dt wall-clock timer)
+    mode: lockstep  # lockstep | realtime
+    # seed of every random generator of the run
+    seed: 0  # -
+    # initial error e(0); the plant starts at q(0) = e0[0:2], q_dot(0) = e0[2:4]
+    e0: [0.5, 0.7, 0.3, -0.1]  # m, rad, m/s, rad/s
+    robot:
+      # cart mass
+      m_c: 18.04  # kg
+      # pendulum mass
+      M_p: 4.06  # kg
+      # cart viscous friction
+      c_m: 44.84  # N*s/m
+      # pendulum pivot damping (Table 1 says Ns/m: a slip)
+      c_M: 0.0015  # N*m*s/rad
+      # pivot to pendulum centre of mass
+      l: 0.2  # m
+      # pendulum moment of inertia
+      I: 0.14  # kg*m^2
+      # gravitational acceleration (not given by the paper)
+      g: 9.81  # m/s^2
+    reference:
+      # reference input T(t)
+      type: sine  # sine | step | chirp | multisine | zero
+      # amplitude A of sine, step and chirp
+      amplitude: 5.0  # N
+      # angular frequency of sine; start frequency of chirp
+      frequency: 1.0  # rad/s
+      # phase of sine
+      phase: 0.0  # rad
+      # time of the step (step: T = A for t >= step_time)
+      step_time: 0.0  # s
+      # chirp: end frequency
+      frequency_end: 5.0  # rad/s
+      # chirp: sweep duration (linear in frequency, then held)
+      sweep_time: 60.0  # s
+      # multisine: amplitudes
+      amplitudes: [2.0, 2.0, 2.0]  # N
+      # multisine: angular frequencies
+      frequencies: [0.5, 1.3, 2.9]  # rad/s
+
+plant:
+  ros__parameters:
+    # linear (2), the paper's simulation model, or nonlinear (1)
+    model: linear  # linear | nonlinear
+    # RK4 substeps per control period
+    substeps: 1  # -
+    # uncertainty added to c_m in the plant only
+    delta_cm: 0.0  # N*s/m
+    # uncertainty added to c_M in the plant only
+    delta_cM: 0.0  # N*m*s/rad
+    disturbance:
+      # paper: w_d = a sin(e_1 t); sine: a sin(f t); noise: seeded Gaussian of std a; none
+      type: paper  # paper | none | sine | noise
+      # a: amplitude (sine, paper) or standard deviation (noise) of w_d, in the scaled units of (2)
+      amplitude: 0.02  # N*kg*m
+      # f: angular frequency of the sine model
+      frequency: 1.0  # rad/s
+    # lockstep watchdog: wall time to wait for /effort of a step
+    effort_timeout: 2.0  # s
+    # realtime: late or missing commands in a row before the safe action
+    missed_limit: 50  # -
+    # realtime: force applied after missed_limit misses
+    safe_action: zero  # zero | hold
+
+ismc_controller:
+  ros__parameters:
+    # ismc: u = tau_1 + tau_2 + tau_3 (25); state_feedback: u = C e
+    control: ismc  # ismc | state_feedback
+    # sliding-surface row vector L of (26)
+    # TODO(design): filled by cartpend design
+    L: [4.635, 2.684, 0.271, 0.099]  # -
+    # state-feedback gain C of (25), e.g. from the LMI (55)
+    # TODO(design): filled by cartpend design
+    C: [-1.3575, 16.3959, -4.5989, 0.009]  # N per unit of e
+    # reaching gain c_1 of (30)
+    c1: 0.25  # -
+    # switching gain c_2 of (30)
+    c2: 1.7  # N
+    # filter time constant xi of (12)-(14)
+    xi: 0.01  # s
+    # forgetting rate chi of (17)-(18)
+    chi: 1.0  # 1/s
+    # weight of the estimation error Delta in (24)
+    eta: 1.6  # -
+    # adaptation gains, the diagonal of Phi in (24)
+    Phi: [25.0, 25.0, 25.0, 25.0]  # -
+    # initial weight estimate
+    W_hat0: [0.0, 0.0, 0.0, 0.0]  # N
+    # apply tau_2 = -Psi(e) W_hat; false keeps the estimator running but drops tau_2
+    compensation: true  # -
+    # tau_cmd = T(t) + u (model.md section 2); false: tau_cmd = u
+    feedforward: true  # -
+    # fixed: c_2 of (30); adaptive: delta_r_hat of (36)-(37)
+    switching: fixed  # fixed | adaptive
+    # filtered: (24); gradient: Corollary 2 (43)-(44)
+    weight_law: filtered  # filtered | gradient
+    # beta: sat(z/beta) replaces sign(z); 0 is the paper's sign
+    boundary_layer: 0.0  # -
+    # adaptation rate r of (37)/(44) (not given by the paper)
+    r: 1.0  # -
+    # leakage alpha of (37) (not given by the paper)
+    alpha: 0.01  # -
+    # trapezoid: model.md section 6 (normative); euler: forward Euler, to study a naive implementation
+    discretization: trapezoid  # trapezoid | euler
+    # controller activation Psi (model.md section 3)
+    psi: tanh  # tanh | logistic | rbf
+    # rbf: centres c_i in R^4, flat, 4 numbers per centre
+    rbf_centers: [0.0, 0.0, 0.0, 0.0]  # -
+    # rbf: width b
+    rbf_width: 1.0  # -
+
+fdi_attacker:
+  ros__parameters:
+    attack:
+      # nn: sigma = Psi(e) W + delta_f (4); bias; ramp; sine; scale; noise; replay; dos; none (forward unchanged)
+      type: nn  # nn | bias | ramp | sine | scale | noise | replay | dos | none
+      # nn: attack weights W
+      W: [-0.2, -0.5, -0.07, 0.1]  # N
+      # nn: modelling error delta_f (constant)
+      delta_f: 0.0  # N
+      # bias: sigma (N); ramp: slope (N/s); sine: amplitude (N); scale: factor k, tau_tilde = k tau_cmd (-); noise: std (N)
+      magnitude: 1.0  # -
+      # sine: angular frequency
+      frequency: 1.0  # rad/s
+      # the attack is active for start <= t_k < stop
+      start: 0.0  # s
+      # end of the active window; -1 = until the end of the run
+      stop: -1.0  # s
+      # replay: replays the command of shift seconds earlier
+      shift: 5.0  # s
+      # dos: hold the last applied force, or apply zero
+      dos_mode: hold  # hold | zero
+      # attacker activation Psi (model.md section 3)
+      psi: tanh  # tanh | logistic | rbf
+      # rbf: centres, flat, 4 numbers per centre
+      rbf_centers: [0.0, 0.0, 0.0, 0.0]  # -
+      # rbf: width b
+      rbf_width: 1.0  # -
+
+recorder:
+  ros__parameters:
+    # bag directory to create; empty: chosen by the graph script
+    output: ""  # -
+    # MCAP chunk size; a crash loses at most the last chunk
+    chunk_size: 262144  # B
