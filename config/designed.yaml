@@ -87,11 +87,12 @@ ismc_controller:
     # ismc: u = tau_1 + tau_2 + tau_3 (25); state_feedback: u = C e
     control: ismc  # ismc | state_feedback
     # sliding-surface row vector L of (26)
-    # TODO(design): filled by cartpend design
-    L: [4.635, 2.684, 0.271, 0.099]  # -
+    # L = B^+ (so L B = 1), from `cartpend design config/paper.yaml --decay 0.5 --json` (L_pinv)
+    L: [0.0, 0.0, 2.4261994068752353, -6.514794703646465]  # -
     # state-feedback gain C of (25), e.g. from the LMI (55)
-    # TODO(design): filled by cartpend design
-    C: [-1.3575, 16.3959, -4.5989, 0.009]  # N per unit of e
+    # LMI (55)-(56) gain with decay margin 0.5/s: every pole of A + BC has Re <= -0.5
+    # (`cartpend design config/paper.yaml --decay 0.5 --json`, key C)
+    C: [-36.39038624684024, 29.352541103092232, -19.95638193236167, 7.317163832340357]  # N per unit of e
     # reaching gain c_1 of (30)
     c1: 0.25  # -
     # switching gain c_2 of (30)
