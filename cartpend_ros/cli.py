@@ -181,6 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='lockstep: simulation time, bit-for-bit equal to sim; realtime: the '
                         'plant steps on a 1/dt wall-clock timer (default: the experiment\'s '
                         'mode)')
+    p.add_argument('--no-attacker', action='store_true',
+                   help='run without the fdi_attacker: the controller publishes /effort itself '
+                        '(-r effort_cmd:=effort)')
     _add_set(p)
     _add_out(p, run_dir)
 
@@ -224,19 +227,39 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.add_argument('--vary', metavar='NAME=SPEC', action='append', required=True,
                    type=_assignment,
-                   help='a parameter to vary (repeatable): NAME as for --set; SPEC a list '
-                        '[a, b, c] (grid) or a range')
+                   help='a parameter to vary (repeatable): NAME as for --set, or one element '
+                        'of a list as NAME[i] (fdi_attacker.attack.W[1]); SPEC a list [a, b, '
+                        '...] (typed as in the file), lin(a, b, n) (n values from a to b), '
+                        'log(a, b, n) (n values from a > 0 to b > 0, evenly spaced in log), '
+                        'or a distribution uniform(a, b) | normal(mu, sigma) (needs '
+                        '--samples). Lists and ranges span a grid (cartesian product, the '
+                        'first --vary slowest); the --samples random points are crossed with '
+                        "it. Quote it: --vary 'ismc_controller.C[0]=lin(-2.0, 0.0, 5)' "
+                        '(docs/sweep.md)')
     p.add_argument('--samples', metavar='N', type=_positive_int, default=None,
-                   help='number of random samples (default: the full grid)')
+                   help='number of random points drawn from the distributions, crossed with '
+                        'any grid; required with a distribution, refused without one')
     p.add_argument('--seed', metavar='S', type=_nonnegative_int, default=None,
-                   help='seed of the random design (default: the experiment\'s seed)')
+                   help='seed of the random points: point r is drawn from '
+                        'SeedSequence(entropy=S, spawn_key=(r,)) (default: the experiment\'s '
+                        'seed)')
     p.add_argument('--scheduler', metavar='URL', default=None,
-                   help='Dask scheduler address (default: run locally)')
+                   help='Dask scheduler address tcp://HOST:PORT: run the chunks on that '
+                        'cluster (default: in this process, on every core)')
     p.add_argument('--keep-tables', action='store_true',
-                   help='keep every sample\'s run table (default: metrics only)')
+                   help='also write each sample\'s run table to tables/sample_<i>.csv '
+                        '(default: metrics only)')
     p.add_argument('--graph', metavar='K', type=_nonnegative_int, default=0,
-                   help='also run K of the samples through the ROS 2 graph and check them '
-                        'against the batch results (default: 0)')
+                   help='also replay K samples (spread evenly over the sweep) through the ROS '
+                        '2 graph and check every column against the offline run to 1e-9; '
+                        'exit 1 if one differs (default: 0)')
+    p.add_argument('--only', metavar='I', type=_nonnegative_int, action='append',
+                   default=None,
+                   help='run only sample I of the design (repeatable), with the values and '
+                        'seeds it has in the full sweep')
+    p.add_argument('--no-lambda', action='store_true',
+                   help='skip lambda_min(M) (about 2x faster; lambda_min_M_* and '
+                        'theorem1_fraction become NaN)')
     _add_duration(p)
     _add_set(p)
     _add_out(p, 'runs/<UTC time>-sweep/')

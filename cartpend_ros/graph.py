@@ -24,7 +24,6 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -136,7 +135,11 @@ class NodeProcess:
             os.killpg(self.popen.pid, sig)
 
     def stop(self, timeout: float = 5.0) -> int:
-        """SIGINT, then SIGTERM, then SIGKILL to this node's process group; its exit code."""
+        """SIGINT, then SIGTERM, then SIGKILL to this node's process group; its exit code.
+
+        Each signal is followed by SIGCONT, so a stopped (SIGSTOP-ed, hung) node handles it.
+        Bounded: at most ``timeout`` + 6 s.
+        """
         for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0),
                           (signal.SIGKILL, 3.0)):
             if not self.alive():
@@ -144,9 +147,23 @@ class NodeProcess:
             if sig == signal.SIGKILL:
                 self.killed = True
             self.signal_group(sig)
+            self.signal_group(signal.SIGCONT)
             with contextlib.suppress(subprocess.TimeoutExpired):
                 self.popen.wait(wait)
         return self.popen.wait()
+
+    def state(self) -> str:
+        """The kernel's process state letter (``R``, ``S``, ``T`` stopped, ...), '' if gone."""
+        try:
+            stat = Path(f'/proc/{self.popen.pid}/stat').read_text()
+        except OSError:
+            return ''
+        return stat.rsplit(')', 1)[-1].split()[0]
+
+    def died_by_signal(self) -> bool:
+        """Whether the node ended by a signal (SIGKILL, SIGSEGV, ...): it could not clean up."""
+        code = self.popen.poll()
+        return self.killed or (code is not None and code < 0)
 
     def tail(self, lines: int = 15) -> str:
         try:
@@ -221,6 +238,8 @@ class GraphRun:
     exit_code: int
     message: str = ''
     node_codes: dict[str, int | None] = field(default_factory=dict)
+    shm_removed: list[Path] = field(default_factory=list)  # Fast DDS files of killed nodes
+    domain_id: int = -1  # the run's ROS_DOMAIN_ID
 
 
 def _progress(step: int, n: int, dt: float, tty: bool, last: list[float]) -> None:
@@ -248,6 +267,7 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
     lease = allocate_domain()
     env = graph_environment(lease.domain_id)
     procs: dict[str, NodeProcess] = {}
+    shm = ShmTracker(procs)
     listener: StatusListener | None = None
     tty = sys.stderr.isatty() and not quiet
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -271,7 +291,7 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
                 extra += ['-r', 'effort_cmd:=effort']
             procs[name] = start_node(name, config, rundir / 'logs', env, extra)
         listener = StatusListener(lease.domain_id)
-        result = _supervise(exp, procs, listener, tty, quiet)
+        result = _supervise(exp, procs, listener, tty, quiet, shm)
         result.rundir, result.bag = rundir, bag
     except Interrupted:
         _stop_all(procs)
@@ -282,21 +302,23 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
         _stop_all(procs)
         if listener is not None:
             listener.close()
-        if any(p.killed for p in procs.values()):
-            _clean_shm(env)
+        if any(p.died_by_signal() for p in procs.values()):
+            result.shm_removed = remove_shm_files(shm.files)
         lease.close()
         result.node_codes = {n: p.popen.poll() for n, p in procs.items()}
+        result.domain_id = lease.domain_id
     return result
 
 
 def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusListener,
-               tty: bool, quiet: bool) -> GraphRun:
+               tty: bool, quiet: bool, shm: ShmTracker) -> GraphRun:
     t0 = time.monotonic()
     last = [0.0]
     n = exp.n_steps()
     recorder = procs['recorder']
     while True:
         listener.spin(0.05)
+        shm.poll()
         for p in procs.values():
             code = p.popen.poll()
             if code is None:
@@ -319,26 +341,45 @@ def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusL
                              f'(nodes: {waiting}); see {recorder.log.parent}')
     if tty:
         print(file=sys.stderr)
+    # The recorder closes the bag by itself once every per-step topic is complete. Until then
+    # the other nodes stay up: a publisher stopped now would drop what it has not yet
+    # delivered to a recorder that lags behind the loop (measured: ~10 % of a 2 s run).
+    code = _wait_recorder(recorder, RECORDER_CLOSE_S)
     for name in STOP_ORDER:
         if name in procs:
             procs[name].stop()
-    try:
-        code = recorder.popen.wait(RECORDER_CLOSE_S)
-    except subprocess.TimeoutExpired:
+    if code is None:
         code = recorder.stop()
     if code != 0:
         return GraphRun(Path(), Path(), 1, f'recorder exited with {code}:\n{recorder.tail()}')
     return GraphRun(Path(), Path(), 0, f'{n} steps in {time.monotonic() - t0:.1f} s')
 
 
+def _wait_recorder(recorder: NodeProcess, timeout: float) -> int | None:
+    """Wait (bounded) for the recorder to exit by itself; None if it is still running."""
+    try:
+        return recorder.popen.wait(timeout)
+    except subprocess.TimeoutExpired:
+        return None
+
+
 def _failure(procs: dict[str, NodeProcess], p: NodeProcess, code: int | None,
              listener: StatusListener) -> GraphRun:
+    hung = ''
+    if p.name == 'plant':
+        # The plant's watchdog fired (or it died): name the peers that are not running.
+        stopped = [q.name for q in procs.values()
+                   if q is not p and q.alive() and q.state() in ('T', 't')]
+        if stopped:
+            hung = f' (hung: {", ".join(stopped)}, process stopped)'
     _stop_all(procs)
     what = f'exited with code {code}' if code is not None else 'reported a failure'
     if listener.error and p.name == 'plant':
         what = 'stopped the run'
-    msg = (f'node {p.name!r} {what} at step {max(listener.step, 0)}; last lines of {p.log}:\n'
-           f'{p.tail()}')
+    if code is not None and code < 0:
+        what = f'was killed by {signal.Signals(-code).name}'
+    msg = (f'node {p.name!r} {what} at step {max(listener.step, 0)}{hung}; last lines of '
+           f'{p.log}:\n{p.tail()}')
     return GraphRun(Path(), Path(), 2 if code == 2 else 1, msg)
 
 
@@ -348,13 +389,91 @@ def _stop_all(procs: dict[str, NodeProcess]) -> None:
             procs[name].stop()
 
 
-def _clean_shm(env: dict[str, str]) -> None:
-    """Remove the shared-memory segments Fast DDS leaves behind for killed processes."""
-    fastdds = shutil.which('fastdds', path=str(Path(sys.executable).parent))
-    if fastdds:
-        with contextlib.suppress(OSError, subprocess.SubprocessError):
-            subprocess.run([fastdds, 'shm', 'clean'], env=env, capture_output=True, timeout=30,
-                           check=False)
+# -- Fast DDS shared memory ---------------------------------------------------------------------
+# Fast DDS's SHM transport keeps, per participant, a segment ``fastrtps_<16 hex>`` and per port
+# ``fastrtps_port<N>`` (+ ``sem.fastrtps_port<N>_mutex``), each with a lock file ``<name>_el``
+# (or ``_sl``) that the owner holds with flock for its lifetime. A SIGKILL-ed process leaves them
+# behind. ``fastdds shm clean`` deletes every unlocked set machine-wide, which races with a run
+# that is just starting (a new segment exists before its lock is taken) and so is not used here:
+# the supervisor notes which files the run's own processes hold (``/proc/locks``) while they
+# live, and removes only those, once no process holds their lock. See docs/faults.md.
+SHM_DIR = Path('/dev/shm')
+_SHM_LOCK = ('_el', '_sl')
+
+
+def _lock_holders() -> dict[int, set[int]]:
+    """inode -> PIDs holding a lock on it, from /proc/locks."""
+    out: dict[int, set[int]] = {}
+    try:
+        lines = Path('/proc/locks').read_text().splitlines()
+    except OSError:
+        return out
+    for line in lines:
+        f = line.split()
+        if len(f) > 1 and f[1] == '->':  # a waiter on the lock above
+            f = f[1:]
+        if len(f) < 6 or not f[4].isdigit():
+            continue
+        with contextlib.suppress(ValueError):
+            out.setdefault(int(f[5].rsplit(':', 1)[1]), set()).add(int(f[4]))
+    return out
+
+
+def shm_files_held_by(pids: set[int], shm_dir: Path = SHM_DIR) -> set[Path]:
+    """The Fast DDS files in ``shm_dir`` whose lock file one of ``pids`` holds, with the
+    segment (or port) and the port's mutex they lock."""
+    holders = _lock_holders()
+    out: set[Path] = set()
+    try:
+        names = os.listdir(shm_dir)
+    except OSError:
+        return out
+    for name in names:
+        if not name.startswith('fastrtps_') or name[-3:] not in _SHM_LOCK:
+            continue
+        try:
+            ino = os.stat(shm_dir / name).st_ino
+        except OSError:
+            continue
+        if holders.get(ino, set()) & pids:
+            base = name[:-3]
+            out |= {shm_dir / name, shm_dir / base}
+            if base.startswith('fastrtps_port'):
+                out.add(shm_dir / f'sem.{base}_mutex')
+    return out
+
+
+def remove_shm_files(files: set[Path]) -> list[Path]:
+    """Remove those of ``files`` that no live process holds a lock on (the run's zombies)."""
+    holders = _lock_holders()
+    removed = []
+    for f in sorted(files):
+        try:
+            if holders.get(os.stat(f).st_ino):
+                continue
+            f.unlink()
+        except OSError:
+            continue
+        removed.append(f)
+    return removed
+
+
+class ShmTracker:
+    """Notes, every few seconds while the run lives, the SHM files its processes hold."""
+
+    def __init__(self, procs: dict[str, NodeProcess], every_s: float = 2.0) -> None:
+        self.procs = procs
+        self.files: set[Path] = set()
+        self.every_s = every_s
+        self._next = time.monotonic() + 1.0
+
+    def poll(self) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + self.every_s
+        pids = {p.popen.pid for p in self.procs.values() if p.alive()}
+        self.files |= shm_files_held_by(pids)
 
 
 # -- the command -------------------------------------------------------------------------------

@@ -48,6 +48,8 @@ class AttackerNode(GraphNode):
         for s in subs:
             self.expect_publisher(s)
         self.subs = subs
+        # Warm the compiled step up on a throwaway copy (see the controller).
+        AttackerRuntime(self.exp, 1).step(0, np.zeros(4), np.zeros(4), 0.0)
         self.start_readiness()
 
     def on_state(self, msg: JointState) -> None:

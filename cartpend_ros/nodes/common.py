@@ -15,15 +15,15 @@ true), ``graph.name`` (the experiment's name, for the bag's metadata).
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.task import Future
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from std_msgs.msg import String
 
 from cartpend_ros.core.errors import CartpendError, InputError
@@ -109,6 +109,8 @@ class GraphNode(Node):
     def start_readiness(self) -> None:
         """Poll the endpoint checks (20 ms timer) and announce readiness once they hold."""
         self._ready_timer = self.create_timer(0.02, self._check_ready)
+        self.get_logger().info(f'{self.exp.name}: {self.n_steps} steps of '
+                               f'{self.exp.dt_ns} ns ({self.exp.mode}); waiting for peers')
 
     def missing_endpoints(self) -> list[str]:
         """Checks that do not hold yet, e.g. ``'/effort subscribers 1/2'``."""
@@ -158,7 +160,23 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
     from rclpy.experimental import EventsExecutor
 
     argv = list(sys.argv if args is None else args)
-    rclpy.init(args=argv)
+    # The project's loader first: rcl's own parser would end a bad file with a traceback.
+    try:
+        from cartpend_ros.experiment import load_experiment
+
+        for path in params_files(argv):
+            load_experiment(path)
+    except InputError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    try:
+        rclpy.init(args=argv)
+    except _rclpy.RCLError as exc:  # malformed --ros-args (a rule, a -p value rcl cannot parse)
+        print(f"error: bad ROS arguments {' '.join(argv[1:])!r}: "
+              f"{' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     node: GraphNode | None = None
     code = 0
     try:
@@ -182,6 +200,12 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
         code = 0
         if node is not None and node.exit_code:
             code = node.exit_code
+    except _rclpy.RCLError as exc:
+        # A publish that failed: with keep-all reliable QoS, Fast DDS gives up after its
+        # max_blocking_time when a subscriber (the recorder) is max_samples (5000) behind.
+        print(f"error: {node.get_name() if node else 'node'}: {' '.join(str(exc).split())} "
+              '(a subscriber, probably the recorder, fell too far behind)', file=sys.stderr)
+        code = 1
     finally:
         if node is not None:
             node.close()

@@ -16,7 +16,14 @@ from sensor_msgs.msg import JointState
 
 from cartpend_ros.core.runtime import ControllerRuntime
 from cartpend_ros.nodes.common import DATA_QOS, GraphNode, run_node
-from cartpend_ros.nodes.messages import CART, JOINTS, fill_state, ismc_labels, joint_state, stamp_ns
+from cartpend_ros.nodes.messages import (
+    CART,
+    JOINTS,
+    fill_state,
+    ismc_labels,
+    joint_state,
+    stamp_ns,
+)
 
 
 class ControllerNode(GraphNode):
@@ -41,6 +48,9 @@ class ControllerNode(GraphNode):
         self.expect_subscribers(self.cmd_pub, 1 + R)  # attacker, or the plant when remapped
         self.expect_subscribers(self.state_pub, R)
         self.expect_publisher(self.js_sub)
+        # Load the compiled step (numba cache) now, on a throwaway copy, not in the first
+        # callback: the plant's watchdog would count it against plant.effort_timeout.
+        ControllerRuntime(self.exp).step(0, 0.0, np.array(self.exp.e0, dtype=np.float64))
         self.start_readiness()
 
     def on_state(self, msg: JointState) -> None:

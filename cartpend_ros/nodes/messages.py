@@ -36,6 +36,7 @@ PER_STEP_TOPICS = ('/joint_states', '/clock', '/reference', '/effort_cmd', '/eff
                    '/attack/signal', '/ismc/state')
 EXPERIMENT_TOPIC = '/experiment'
 READY_TOPIC = '/graph/ready'
+PROGRESS_TOPIC = '/recorder/progress'  # std_msgs/Int64: steps fully recorded
 
 
 def ismc_labels(n: int) -> list[str]:

@@ -21,12 +21,13 @@ from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Int64, String
 
 from cartpend_ros.core.runtime import PlantSim
 from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, GraphNode, run_node
 from cartpend_ros.nodes.messages import (
     JOINTS,
+    PROGRESS_TOPIC,
     READY_TOPIC,
     STATUS_LABELS,
     clock,
@@ -36,6 +37,11 @@ from cartpend_ros.nodes.messages import (
 )
 
 PROGRESS_EVERY = 1000  # steps between progress reports on /plant/status (lockstep)
+# Lockstep flow control: the plant holds step k back while the recorder has recorded fewer than
+# k - RECORDER_LAG_MAX steps, so a slow recorder slows the loop instead of overflowing the
+# publishers' keep-all histories (Fast DDS gives up on a publish once a reliable reader is
+# max_samples = 5000 messages behind).
+RECORDER_LAG_MAX = 1000
 
 
 class PlantNode(GraphNode):
@@ -81,6 +87,15 @@ class PlantNode(GraphNode):
         self.pub_time = 0.0
         self.latency = math.nan
         self.stray = 0
+        self.recorded = 0
+        self.held_back = False
+        self.last_progress = time.monotonic()
+        self.t_first = time.monotonic()
+        self.progress_sub = self.create_subscription(Int64, PROGRESS_TOPIC, self.on_progress,
+                                                     LATCHED_QOS)
+        # Warm the compiled integrator up on a throwaway copy: the first step must not count
+        # its loading against the watchdog.
+        PlantSim(exp, 1).advance(0, 0.0, 0.0)
         self.start_readiness()
 
     # -- start ------------------------------------------------------------------------------
@@ -92,6 +107,7 @@ class PlantNode(GraphNode):
 
     def on_ready(self) -> None:
         self.started = True
+        self.t_first = time.monotonic()
         self.get_logger().info(f'graph ready; {self.exp.mode} run of {self.n_steps} steps')
         if self.n_steps == 0:
             self.publish_status(done=True)
@@ -140,15 +156,36 @@ class PlantNode(GraphNode):
         self.integrate(float(msg.effort[0]))
         if self.k >= self.n_steps:
             self.publish_status(done=True)
-            self.get_logger().info(f'done: {self.n_steps} steps')
+            wall = time.monotonic() - self.t_first
+            self.get_logger().info(f'done: {self.n_steps} steps in {wall:.3f} s '
+                                   f'({self.n_steps / wall:.0f} steps/s)')
             self.watchdog.cancel()
             return
+        if self.with_recorder and self.k - self.recorded > RECORDER_LAG_MAX:
+            self.held_back = True  # resumed by on_progress
+            return
         self.publish_step()
+
+    def on_progress(self, msg: Int64) -> None:
+        """The recorder's progress: steps fully recorded. Flow control for lockstep."""
+        self.recorded = int(msg.data)
+        self.last_progress = time.monotonic()
+        if self.held_back and self.k - self.recorded <= RECORDER_LAG_MAX // 2:
+            self.held_back = False
+            self.publish_step()
 
     def on_watchdog(self) -> None:
         if self.k >= self.n_steps or self.exit_code is not None:
             return
-        silent = time.monotonic() - self.last_publish
+        now = time.monotonic()
+        if self.held_back:
+            silent = now - max(self.last_progress, self.last_publish)
+            if silent > self.exp.plant.effort_timeout:
+                self.publish_status(error=True)
+                self.finish(1, f'/recorder/progress silent for {silent:.1f} s at step {self.k}:'
+                            f' the recorder stopped recording ({self.recorded} steps recorded)')
+            return
+        silent = now - self.last_publish
         if silent > self.exp.plant.effort_timeout:
             self.publish_status(error=True)
             self.finish(1, f'/effort silent for {silent:.1f} s at step {self.k} '

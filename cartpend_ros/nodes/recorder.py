@@ -26,17 +26,20 @@ from rclpy.clock import ClockType
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Int64
 
 from cartpend_ros.core.errors import InputError
 from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, GraphNode, run_node
 from cartpend_ros.nodes.messages import (
     EXPERIMENT_TOPIC,
     PER_STEP_TOPICS,
+    PROGRESS_TOPIC,
     TOPICS,
     raw_stamp_ns,
 )
 
-GRACE_S = 10.0  # after done: wall time to wait for in-flight messages
+PROGRESS_EVERY = 100  # /joint_states messages between reports on /recorder/progress
+GRACE_S = 10.0  # after done: wall time without a new message before the bag is closed
 
 
 def git_revision() -> str:
@@ -106,7 +109,10 @@ class RecorderNode(GraphNode):
             self.subs.append(sub)
             if t != '/plant/status':
                 self.expect_publisher(sub)
+        self.progress_msg = Int64()
+        self.progress_pub = self.create_publisher(Int64, PROGRESS_TOPIC, LATCHED_QOS)
         self.done_at: float | None = None
+        self._drained = 0  # messages recorded when on_timer last looked
         self.closed = False
         self.steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.timer = self.create_timer(0.05, self.on_timer, clock=self.steady)
@@ -123,6 +129,8 @@ class RecorderNode(GraphNode):
                 return
             write(conn, raw_stamp_ns(data), data)
             counts[topic] += 1
+            if topic == '/joint_states' and counts[topic] % PROGRESS_EVERY == 0:
+                self.publish_progress()
             if self.storage.chunk.bio.tell() >= self.chunk_size:
                 self._flush_chunk()
             if status and self.done_at is None:
@@ -131,6 +139,12 @@ class RecorderNode(GraphNode):
                     self.done_at = time.monotonic()
 
         return cb
+
+    def publish_progress(self) -> None:
+        """Steps fully recorded (the minimum over the per-step topics), for the plant."""
+        done = min((self.counts[t] for t in PER_STEP_TOPICS if t in self.counts), default=0)
+        self.progress_msg.data = done
+        self.progress_pub.publish(self.progress_msg)
 
     def _flush_chunk(self) -> None:
         if self.storage.chunk.bio.tell():
@@ -144,7 +158,13 @@ class RecorderNode(GraphNode):
     def on_timer(self) -> None:
         if self.done_at is None or self.closed:
             return
-        if self.complete() or time.monotonic() - self.done_at > GRACE_S:
+        # The grace period runs from the last message, not from done: a recorder that lags
+        # behind the loop is still draining when the plant announces done.
+        total = sum(self.counts.values())
+        now = time.monotonic()
+        if total != self._drained:
+            self._drained, self.done_at = total, now
+        if self.complete() or now - self.done_at > GRACE_S:
             self.close()
             bad = {t: self.counts[t] for t in PER_STEP_TOPICS
                    if t in self.counts and self.counts[t] != self.n_steps}

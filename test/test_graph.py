@@ -1,0 +1,149 @@
+"""The real ROS 2 graph: separate processes, real DDS topics, real bags (issue 4).
+
+- ``ros2 run`` for real: the package built with colcon, each executable resolved through the
+  ament index as ``ros2 run`` resolves it, one started with a params file;
+- lockstep: the graph without an attacker (``-r effort_cmd:=effort``) and with
+  ``attack.type: none`` agree with each other and with :func:`simulate`;
+- realtime mode runs, and its latency and missed-step columns reach the run table.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cartpend_ros.core.loop import simulate
+from cartpend_ros.experiment import load_experiment
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER = REPO / 'config' / 'paper.yaml'
+EXECUTABLES = ('plant', 'ismc_controller', 'fdi_attacker', 'recorder')
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+@pytest.fixture(autouse=True)
+def _localhost(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+
+@pytest.fixture(scope='module')
+def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    colcon = Path(sys.executable).parent / 'colcon'
+    if not colcon.exists():
+        pytest.skip('colcon is not installed in this environment')
+    tmp = tmp_path_factory.mktemp('ws')
+    env = {**os.environ, 'COLCON_HOME': str(tmp / 'colcon_home')}
+    proc = subprocess.run([str(colcon), '--log-base', str(tmp / 'log'), 'build',
+                           '--base-paths', str(REPO), '--build-base', str(tmp / 'build'),
+                           '--install-base', str(tmp / 'install')],
+                          cwd=tmp, env=env, capture_output=True, text=True, timeout=600,
+                          check=False)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return tmp / 'install'
+
+
+def _ros2_run_path(install: Path, exe: str) -> tuple[Path, dict[str, str]]:
+    """Resolve ``ros2 run cartpend_ros <exe>`` the way ros2cli does: the ament index gives the
+    package prefix, the executable is ``<prefix>/lib/cartpend_ros/<exe>``."""
+    prefix_path = str(install / 'cartpend_ros')
+    env = {**os.environ, 'AMENT_PREFIX_PATH': prefix_path}
+    query = ('from ament_index_python.packages import get_package_prefix; '
+             "print(get_package_prefix('cartpend_ros'))")
+    found = subprocess.run([sys.executable, '-c', query], env=env, capture_output=True,
+                           text=True, timeout=60, check=True)
+    prefix = Path(found.stdout.strip())
+    site = prefix / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}' / \
+        'site-packages'
+    env['PYTHONPATH'] = str(site)
+    env['ROS_DOMAIN_ID'] = str(90 + os.getpid() % 10)
+    env['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'
+    return prefix / 'lib' / 'cartpend_ros' / exe, env
+
+
+@pytest.mark.parametrize('exe', EXECUTABLES)
+def test_ros2_run_resolves_each_executable(colcon_install: Path, exe: str) -> None:
+    path, _ = _ros2_run_path(colcon_install, exe)
+    assert path.is_file() and os.access(path, os.X_OK)
+
+
+def test_ros2_run_starts_a_node_with_a_params_file(colcon_install: Path) -> None:
+    path, env = _ros2_run_path(colcon_install, 'plant')
+    params = colcon_install / 'cartpend_ros' / 'share' / 'cartpend_ros' / 'config' / 'paper.yaml'
+    proc = subprocess.Popen([str(path), '--ros-args', '--params-file', str(params)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    lines = []
+    deadline = time.monotonic() + 60
+    assert proc.stdout is not None
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        lines.append(line)
+        if 'waiting for peers' in line or not line:
+            break
+    os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    text = ''.join(lines) + out
+    assert 'paper: 60000 steps of 1000000 ns (lockstep); waiting for peers' in text, text
+    assert proc.returncode == 0, text
+
+
+def test_ros2_run_rejects_a_bad_params_file(colcon_install: Path, tmp_path: Path) -> None:
+    path, env = _ros2_run_path(colcon_install, 'ismc_controller')
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(PAPER.read_text().replace('eta: 1.6', 'eat: 1.6'))
+    proc = subprocess.run([str(path), '--ros-args', '--params-file', str(bad)], env=env,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('error:'), proc.stderr
+    assert "'ismc_controller.eat'" in lines[0] and 'ismc_controller.eta' in lines[0]
+
+
+def _graph_table(exp, rundir: Path, *, attacker: bool = True) -> dict[str, np.ndarray]:
+    from cartpend_ros.analysis.bag import read_bag
+    from cartpend_ros.graph import run_experiment_graph
+
+    rundir.mkdir(parents=True)
+    res = run_experiment_graph(exp, rundir, attacker=attacker, quiet=True)
+    assert res.exit_code == 0, res.message
+    data = read_bag(rundir / 'bag')
+    assert not data.warnings, data.warnings
+    return data.columns
+
+
+def test_without_attacker_and_with_attack_none_the_runs_agree(tmp_path: Path) -> None:
+    exp = load_experiment(PAPER, {'duration': 1.5, 'fdi_attacker.attack.type': 'none'},
+                          name='none')
+    direct = _graph_table(exp, tmp_path / 'direct', attacker=False)
+    forwarded = _graph_table(exp, tmp_path / 'forwarded', attacker=True)
+    offline = simulate(exp).columns
+    n = exp.n_steps()
+    assert np.array_equal(direct['effort_cmd'], direct['effort'])
+    assert np.array_equal(direct['attack'], np.zeros(n))
+    assert np.array_equal(forwarded['attack'], np.zeros(n))
+    for name, col in offline.items():
+        assert np.array_equal(direct[name], col, equal_nan=True), name
+        assert np.array_equal(forwarded[name], col, equal_nan=True), name
+
+
+def test_realtime_mode_records_latency_and_missed_steps(tmp_path: Path) -> None:
+    exp = load_experiment(PAPER, {'duration': 2.0, 'mode': 'realtime'}, name='rt')
+    cols = _graph_table(exp, tmp_path / 'rt')
+    n = exp.n_steps()
+    for name in ('latency', 'late', 'missing'):
+        assert name in cols and len(cols[name]) == n
+    arrived = np.isfinite(cols['latency'])
+    assert arrived.any()
+    assert np.all(cols['latency'][arrived] > 0.0)
+    # a step whose command arrived on time has no 'missing' mark
+    assert np.all(cols['missing'][arrived] == 0.0)
+    # the state follows the applied efforts: the table is a closed loop, not noise
+    assert np.all(np.isfinite(cols['x']))

@@ -1,0 +1,157 @@
+"""Isolation: a per-run ROS_DOMAIN_ID and localhost discovery, so concurrent runs never meet.
+
+The domain leases are checked without ROS; two real lockstep graphs started at the same time
+must each record exactly what the offline simulation computes (and so what each records alone).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cartpend_ros.core.errors import GraphError
+from cartpend_ros.graph import allocate_domain, graph_environment
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / 'config' / 'paper.yaml'
+
+_HOLD = '''
+import sys, time
+from pathlib import Path
+from cartpend_ros.graph import allocate_domain
+lease = allocate_domain(Path(sys.argv[1]), 5, 5)
+print(lease.domain_id, flush=True)
+sys.stdin.read()
+'''
+
+_RUN = '''
+import json, sys
+from cartpend_ros.analysis.rundir import new_run_dir
+from cartpend_ros.experiment import load_experiment
+from cartpend_ros.graph import run_experiment_graph
+exp = load_experiment(sys.argv[1], {'duration': float(sys.argv[3])})
+res = run_experiment_graph(exp, new_run_dir(sys.argv[2], exp.name), quiet=True)
+print(json.dumps({'code': res.exit_code, 'message': res.message, 'domain': res.domain_id,
+                  'bag': str(res.bag)}))
+'''
+
+
+# -- leases (no ROS) -----------------------------------------------------------------------------
+def test_leases_in_one_process_are_distinct(tmp_path: Path) -> None:
+    leases = [allocate_domain(tmp_path, 1, 3) for _ in range(3)]
+    try:
+        assert sorted(le.domain_id for le in leases) == [1, 2, 3]
+        with pytest.raises(GraphError, match=r'no free ROS_DOMAIN_ID in 1\.\.3'):
+            allocate_domain(tmp_path, 1, 3)
+    finally:
+        for le in leases:
+            le.close()
+    again = allocate_domain(tmp_path, 1, 3)  # released: free again
+    again.close()
+
+
+def test_a_lease_held_by_another_process_is_not_reused(tmp_path: Path) -> None:
+    holder = subprocess.Popen([sys.executable, '-c', _HOLD, str(tmp_path)], text=True,
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    try:
+        assert holder.stdout is not None
+        assert holder.stdout.readline().strip() == '5'
+        with pytest.raises(GraphError, match='no free ROS_DOMAIN_ID'):
+            allocate_domain(tmp_path, 5, 5)
+    finally:
+        holder.kill()  # a crashed run: its lock dies with it
+        holder.wait()
+    lease = allocate_domain(tmp_path, 5, 5)
+    assert lease.domain_id == 5
+    lease.close()
+
+
+def test_graph_environment_is_local_and_per_run() -> None:
+    env = graph_environment(42, base={'PATH': '/usr/bin'})
+    assert env['ROS_DOMAIN_ID'] == '42'
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    # the user's own choice is kept
+    env = graph_environment(42, base={'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'})
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+
+
+# -- two graphs at once --------------------------------------------------------------------------
+def _decoded(bag: Path) -> dict[str, list[str]]:
+    """topic -> the repr of every decoded message (NaN-safe comparison)."""
+    from test_faults import decode, read_messages
+
+    out = {}
+    for topic, msgs in read_messages(bag).items():
+        out[topic] = [f'{t} {decode(d, topic)!r}' for t, d in msgs]
+    return out
+
+
+def _columns(bag: Path) -> dict[str, np.ndarray]:
+    from test_faults import decode, read_messages
+
+    msgs = read_messages(bag)
+
+    def field(topic: str, attr: str, i: int) -> np.ndarray:
+        return np.array([getattr(decode(d, topic), attr)[i] for _, d in msgs[topic]])
+
+    cols = {'x': field('/joint_states', 'position', 0),
+            'theta': field('/joint_states', 'position', 1),
+            'x_dot': field('/joint_states', 'velocity', 0),
+            'theta_dot': field('/joint_states', 'velocity', 1),
+            'x_ref': field('/reference', 'position', 0),
+            'theta_ref': field('/reference', 'position', 1),
+            'effort_cmd': field('/effort_cmd', 'effort', 0),
+            'effort': field('/effort', 'effort', 0),
+            'attack': field('/attack/signal', 'position', 0),
+            'sliding_surface': field('/ismc/state', 'position', 0)}
+    for i in range(4):
+        cols[f'w_hat_{i + 1}'] = field('/ismc/state', 'position', 1 + i)
+    return cols
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_two_concurrent_lockstep_runs_do_not_meet(tmp_path: Path) -> None:
+    from cartpend_ros.core.loop import simulate
+    from cartpend_ros.experiment import load_experiment
+
+    duration = 1.5
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    procs = [subprocess.Popen([sys.executable, '-c', _RUN, str(PAPER), str(tmp_path / f'r{i}'),
+                               repr(duration)], env=env, cwd=ROOT, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for i in range(2)]
+    results = []
+    for p in procs:
+        out, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+        results.append(json.loads(out.strip().splitlines()[-1]))
+    for r in results:
+        assert r['code'] == 0, r['message']
+    assert results[0]['domain'] != results[1]['domain']
+    bags = [Path(r['bag']) for r in results]
+    a, b = (_decoded(bag) for bag in bags)
+    assert a == b
+    exp = load_experiment(PAPER, {'duration': duration})
+    n = exp.n_steps()
+    sim = simulate(exp).columns
+    for bag in bags:
+        cols = _columns(bag)
+        for name, values in cols.items():
+            assert len(values) == n, name
+            np.testing.assert_array_equal(values, sim[name][:n], err_msg=name)
+    try:  # the project's reader gives the same run table
+        from cartpend_ros.analysis.bag import read_bag
+    except ImportError:
+        return
+    tables = [read_bag(bag).columns for bag in bags]
+    for name in ('t', 'x', 'theta', 'effort', 'w_hat_1'):
+        np.testing.assert_array_equal(tables[0][name], tables[1][name], err_msg=name)
+        np.testing.assert_array_equal(tables[0][name], sim[name][:n], err_msg=name)
