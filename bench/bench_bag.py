@@ -94,9 +94,24 @@ def worker(case: str, bag: Path) -> dict[str, Any]:
         msg = f'unknown case {case!r}'
         raise MeasurementError(msg)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    rss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    rss_kib = peak_rss_kib()
     return {'case': case, 'messages': n, 'seconds': seconds, 'us_per_message': seconds / n * 1e6,
             'cpu_us_per_message': cpu / n * 1e6, 'peak_rss_mib': rss_kib / 1024, **extra}
+
+
+def peak_rss_kib() -> int:
+    """Peak resident set of this process image, KiB.
+
+    VmHWM, not getrusage's ru_maxrss: Linux carries ru_maxrss over exec, so a worker forked
+    from a big parent would report the parent's size.
+    """
+    try:
+        for line in Path('/proc/self/status').read_text().splitlines():
+            if line.startswith('VmHWM:'):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
 
 
 def mcap_file(bag: Path) -> Path:

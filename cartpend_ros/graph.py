@@ -43,7 +43,7 @@ READY_TIMEOUT_S = 60.0  # wall time for the graph to match and publish step 0
 RECORDER_CLOSE_S = 30.0  # wall time for the recorder to drain, close and exit after done
 
 
-class Interrupted(Exception):
+class Interrupted(Exception):  # noqa: N818 (a signal, not an error)
     """SIGINT or SIGTERM reached the supervisor."""
 
     def __init__(self, signum: int) -> None:
@@ -195,7 +195,7 @@ class StatusListener:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
 
-        from cartpend_ros.nodes.common import LATCHED_QOS
+        from cartpend_ros.nodes.common import STATUS_QOS
 
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.ctx = Context()
@@ -206,7 +206,7 @@ class StatusListener:
         self.n_steps = 0
         self.done = False
         self.error = False
-        self.node.create_subscription(JointState, '/plant/status', self._on_status, LATCHED_QOS)
+        self.node.create_subscription(JointState, '/plant/status', self._on_status, STATUS_QOS)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
 

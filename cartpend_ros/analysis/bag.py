@@ -93,7 +93,7 @@ DECODED_TOPICS = (*TABLE_TOPICS, STATUS)
 REALTIME_COLUMNS = ('latency', 'late', 'missing')
 
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
-_RECORD_CHANNEL = struct.Struct('<BQH')  # opcode, length, first u16 of the body
+_U64 = struct.Struct('<Q')
 _U32 = struct.Struct('<I')
 _MESSAGE_HEAD = 22  # channel_id u16, sequence u32, log_time u64, publish_time u64
 _CDR_LE = b'\x00\x01'
@@ -327,8 +327,8 @@ class _FileScan:
         self.scan.channel_topics.setdefault(rec.topic, (self.schemas.get(rec.schema_id, ''),
                                                         rec.message_encoding))
 
-    def messages(self, data: bytes, channel_id: int, starts: list[int], sizes: list[int]
-                 ) -> None:
+    def messages(self, data: bytes, channel_id: int, starts: I64, sizes: I64) -> None:
+        """Messages of one channel at ``starts`` (payload offsets) in ``data``."""
         scan = self.scan
         info = self.channels.get(channel_id)
         if info is None:
@@ -340,81 +340,85 @@ class _FileScan:
         scan.n_messages += len(starts)
         if topic == EXPERIMENT_TOPIC:
             if scan.experiment_raw is None:
-                s = starts[0]
-                scan.experiment_raw = data[s:s + sizes[0]]
+                s = int(starts[0])
+                scan.experiment_raw = data[s:s + int(sizes[0])]
             return
         if topic not in DECODED_TOPICS or topic in scan.bad_topics:
             return
+        values, counts = np.unique(sizes, return_counts=True)
         dec = scan.decoders.get(topic)
         if dec is None:
+            from rosbags.serde import SerdeError
+
             schema = self.schemas.get(schema_id, '')
             if encoding != 'cdr' or schema != JOINT_STATE:
                 scan.bad_topics[topic] = (f'type {schema or "?"} ({encoding}), expected '
                                           f'{JOINT_STATE} (cdr)')
                 return
-            from rosbags.serde import SerdeError
-
             # the template: the first message of the most common size (a stray first
             # message of another layout would send every other one down the slow path)
-            common = max(set(sizes), key=sizes.count)
-            s = starts[sizes.index(common)]
+            common = int(values[np.argmax(counts)])
+            s = int(starts[np.flatnonzero(sizes == common)[0]])
             try:
                 dec = _Decoder(topic, data[s:s + common], scan.typestore)
             except SerdeError as exc:
                 scan.bad_topics[topic] = f'its first message cannot be decoded ({exc})'
                 return
             scan.decoders[topic] = dec
-        st = np.asarray(starts, dtype=np.int64)
-        sz = np.asarray(sizes, dtype=np.int64)
-        first = int(sz[0])
-        if (sz == first).all():
-            dec.add(data, st, first)
+        if len(values) == 1:
+            dec.add(data, starts, int(values[0]))
         else:
-            for size in np.unique(sz).tolist():
-                dec.add(data, st[sz == size], int(size))
+            for size in values.tolist():
+                dec.add(data, starts[sizes == size], int(size))
 
     def chunk_records(self, data: bytes) -> None:
         """Split the records of one (uncompressed) chunk; messages grouped by channel.
 
         mcap's own ``breakup_chunk`` builds a Python object per message (a stream read and a
-        struct.unpack per field): this loop only notes where each message lies.
+        struct.unpack per field, about 2 us). Here the Python loop only steps from record to
+        record; opcodes, lengths and channel ids are then read with numpy for all at once.
         """
         from mcap.data_stream import ReadDataStream
         from mcap.records import Channel, Schema
 
-        unpack = _RECORD_CHANNEL.unpack_from
+        unpack = _U64.unpack_from
         end = len(data)
+        offsets: list[int] = []
+        append = offsets.append
         pos = 0
-        per: dict[int, tuple[list[int], list[int]]] = {}
-        while pos < end:
-            if end - pos < 11:  # opcode, length, and the 2 bytes every record body starts with
-                raise _CorruptError('a record header runs past the end of its chunk')
-            op, length, ch = unpack(data, pos)
-            body = pos + 9
-            nxt = body + length
-            if nxt > end:
-                raise _CorruptError('a record runs past the end of its chunk')
-            if op == _OP_MESSAGE:
-                if length < _MESSAGE_HEAD:
-                    raise _CorruptError('a message record is too short')
-                lists = per.get(ch)
-                if lists is None:
-                    lists = per[ch] = ([], [])
-                lists[0].append(body + _MESSAGE_HEAD)
-                lists[1].append(length - _MESSAGE_HEAD)
-            elif op == _OP_CHANNEL:
-                self.flush(data, per)
-                self.channel(Channel.read(ReadDataStream(BytesIO(data[body:nxt]))))
-            elif op == _OP_SCHEMA:
-                rec = Schema.read(ReadDataStream(BytesIO(data[body:nxt])))
+        try:
+            while pos < end:
+                append(pos)
+                pos += 9 + unpack(data, pos + 1)[0]
+        except struct.error:
+            raise _CorruptError('a record header runs past the end of its chunk') from None
+        if pos != end:
+            raise _CorruptError('a record runs past the end of its chunk')
+        if not offsets:
+            return
+        buf = np.frombuffer(data, dtype=np.uint8)
+        offs = np.asarray(offsets, dtype=np.int64)
+        ops = buf[offs]
+        lengths = buf[offs[:, None] + np.arange(1, 9)].view('<u8')[:, 0].astype(np.int64)
+        is_msg = ops == _OP_MESSAGE
+        for i in np.flatnonzero(~is_msg).tolist():  # schemas and channels, before messages
+            body = offsets[i] + 9
+            stream = ReadDataStream(BytesIO(data[body:body + int(lengths[i])]))
+            if ops[i] == _OP_CHANNEL:
+                self.channel(Channel.read(stream))
+            elif ops[i] == _OP_SCHEMA:
+                rec = Schema.read(stream)
                 self.schemas[rec.id] = rec.name
-            pos = nxt
-        self.flush(data, per)
-
-    def flush(self, data: bytes, per: dict[int, tuple[list[int], list[int]]]) -> None:
-        for ch, (starts, sizes) in per.items():
-            self.messages(data, ch, starts, sizes)
-        per.clear()
+        if not is_msg.any():
+            return
+        m_offs, m_len = offs[is_msg], lengths[is_msg]
+        if (m_len < _MESSAGE_HEAD).any():
+            raise _CorruptError('a message record is too short')
+        ch = buf[m_offs[:, None] + np.array([9, 10])].view('<u2')[:, 0]
+        starts, sizes = m_offs + 9 + _MESSAGE_HEAD, m_len - _MESSAGE_HEAD
+        for c in np.unique(ch).tolist():
+            sel = ch == c
+            self.messages(data, int(c), starts[sel], sizes[sel])
 
 
 class _CorruptError(Exception):
@@ -511,7 +515,8 @@ def _scan_file(scan: _Scan, path: Path) -> None:
                     scan.chunks += 1
                     scan.last_time_ns = max(scan.last_time_ns, rec.message_end_time)
                 elif isinstance(rec, Message):
-                    fs.messages(rec.data, rec.channel_id, [0], [len(rec.data)])
+                    fs.messages(rec.data, rec.channel_id, np.zeros(1, dtype=np.int64),
+                                np.full(1, len(rec.data), dtype=np.int64))
                     scan.last_time_ns = max(scan.last_time_ns, rec.log_time)
                 elif isinstance(rec, Channel):
                     fs.channel(rec)

@@ -17,7 +17,13 @@ from sensor_msgs.msg import JointState
 
 from cartpend_ros.core.runtime import AttackerRuntime
 from cartpend_ros.nodes.common import DATA_QOS, GraphNode, run_node
-from cartpend_ros.nodes.messages import ATTACK_LABELS, CART, fill_state, joint_state, stamp_ns
+from cartpend_ros.nodes.messages import (
+    ATTACK_LABELS,
+    CART,
+    JOINTS,
+    FixedJointState,
+    decode_joint_state,
+)
 
 
 class AttackerNode(GraphNode):
@@ -33,14 +39,18 @@ class AttackerNode(GraphNode):
         self.next_k = 0
         self.x = np.empty(4)
         self.r = np.empty(4)
-        self.effort_msg = joint_state(CART)
-        self.signal_msg = joint_state(ATTACK_LABELS)
+        self.state_layout = FixedJointState(JOINTS, 2, 2, 2)  # /joint_states and /reference
+        self.cmd_layout = FixedJointState(CART, 0, 0, 1)  # /effort_cmd and /effort
+        self.signal_layout = FixedJointState(ATTACK_LABELS, 2)
         self.effort_pub = self.create_publisher(JointState, '/effort', DATA_QOS)
         self.signal_pub = self.create_publisher(JointState, '/attack/signal', DATA_QOS)
         subs = [
-            self.create_subscription(JointState, '/joint_states', self.on_state, DATA_QOS),
-            self.create_subscription(JointState, '/reference', self.on_reference, DATA_QOS),
-            self.create_subscription(JointState, '/effort_cmd', self.on_command, DATA_QOS),
+            self.create_subscription(JointState, '/joint_states', self.on_state, DATA_QOS,
+                                     raw=True),
+            self.create_subscription(JointState, '/reference', self.on_reference, DATA_QOS,
+                                     raw=True),
+            self.create_subscription(JointState, '/effort_cmd', self.on_command, DATA_QOS,
+                                     raw=True),
         ]
         R = int(self.with_recorder)
         self.expect_subscribers(self.effort_pub, 1 + R)
@@ -52,18 +62,19 @@ class AttackerNode(GraphNode):
         AttackerRuntime(self.exp, 1).step(0, np.zeros(4), np.zeros(4), 0.0)
         self.start_readiness()
 
-    def on_state(self, msg: JointState) -> None:
-        p, v = msg.position, msg.velocity
-        self.states[stamp_ns(msg.header.stamp)] = (p[0], p[1], v[0], v[1])
+    def on_state(self, data: bytes) -> None:
+        t_ns, p, v, _ = decode_joint_state(self.state_layout, data)
+        self.states[t_ns] = (p[0], p[1], v[0], v[1])
         self.try_join()
 
-    def on_reference(self, msg: JointState) -> None:
-        p, v = msg.position, msg.velocity
-        self.refs[stamp_ns(msg.header.stamp)] = (p[0], p[1], v[0], v[1])
+    def on_reference(self, data: bytes) -> None:
+        t_ns, p, v, _ = decode_joint_state(self.state_layout, data)
+        self.refs[t_ns] = (p[0], p[1], v[0], v[1])
         self.try_join()
 
-    def on_command(self, msg: JointState) -> None:
-        self.cmds[stamp_ns(msg.header.stamp)] = float(msg.effort[0])
+    def on_command(self, data: bytes) -> None:
+        t_ns, _, _, e = decode_joint_state(self.cmd_layout, data)
+        self.cmds[t_ns] = e[0]
         self.try_join()
 
     def try_join(self) -> None:
@@ -82,9 +93,8 @@ class AttackerNode(GraphNode):
                 self.finish(1, f'non-finite attacked force at step {k} '
                             f'(t = {t_ns / 1e9:.9g} s): not forwarded')
                 return
-            self.effort_pub.publish(fill_state(self.effort_msg, t_ns, (), (), (tau,)))
-            self.signal_pub.publish(fill_state(self.signal_msg, t_ns,
-                                               (sigma, 1.0 if active else 0.0)))
+            self.effort_pub.publish(self.cmd_layout.encode(t_ns, (), (), (tau,)))
+            self.signal_pub.publish(self.signal_layout.encode(t_ns, (sigma, float(active))))
             self.next_k = k + 1
 
 

@@ -36,6 +36,11 @@ DATA_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPol
 LATCHED_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=16,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# /plant/status: latched for late joiners, and deep enough for a per-step status at 1 kHz
+# (realtime) when a reader lags behind.
+STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                        history=HistoryPolicy.KEEP_LAST, depth=5000,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RUNTIME_PARAMETERS = ('use_sim_time', 'graph.attacker', 'graph.recorder', 'graph.name')
 
 

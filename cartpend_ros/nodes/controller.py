@@ -19,10 +19,9 @@ from cartpend_ros.nodes.common import DATA_QOS, GraphNode, run_node
 from cartpend_ros.nodes.messages import (
     CART,
     JOINTS,
-    fill_state,
+    FixedJointState,
+    decode_joint_state,
     ismc_labels,
-    joint_state,
-    stamp_ns,
 )
 
 
@@ -35,14 +34,16 @@ class ControllerNode(GraphNode):
         self.dt_ns = self.exp.dt_ns
         self.k = 0
         self.x = np.empty(4)
-        self.ref_msg = joint_state(JOINTS)
-        self.cmd_msg = joint_state(CART)
-        self.state_msg = joint_state(ismc_labels(self.ctrl.n))
+        self.js_layout = FixedJointState(JOINTS, 2, 2, 2)
+        self.ref_layout = FixedJointState(JOINTS, 2, 2, 2)
+        self.cmd_layout = FixedJointState(CART, 0, 0, 1)
+        labels = ismc_labels(self.ctrl.n)
+        self.state_layout = FixedJointState(labels, len(labels))
         self.ref_pub = self.create_publisher(JointState, '/reference', DATA_QOS)
         self.cmd_pub = self.create_publisher(JointState, '/effort_cmd', DATA_QOS)
         self.state_pub = self.create_publisher(JointState, '/ismc/state', DATA_QOS)
         self.js_sub = self.create_subscription(JointState, '/joint_states', self.on_state,
-                                               DATA_QOS)
+                                               DATA_QOS, raw=True)
         R = int(self.with_recorder)
         self.expect_subscribers(self.ref_pub, int(self.with_attacker) + R)
         self.expect_subscribers(self.cmd_pub, 1 + R)  # attacker, or the plant when remapped
@@ -53,31 +54,30 @@ class ControllerNode(GraphNode):
         ControllerRuntime(self.exp).step(0, 0.0, np.array(self.exp.e0, dtype=np.float64))
         self.start_readiness()
 
-    def on_state(self, msg: JointState) -> None:
+    def on_state(self, data: bytes) -> None:
         if self.exit_code is not None:
             return
-        t_ns = stamp_ns(msg.header.stamp)
+        t_ns, pos, vel, _ = decode_joint_state(self.js_layout, data)
         k = self.k
         if t_ns != k * self.dt_ns:
             self.finish(1, f'/joint_states stamped {t_ns} ns, expected step {k} '
                         f'({k * self.dt_ns} ns): a sample was lost or reordered')
             return
         x = self.x
-        x[0], x[1] = msg.position[0], msg.position[1]
-        x[2], x[3] = msg.velocity[0], msg.velocity[1]
+        x[0], x[1] = pos[0], pos[1]
+        x[2], x[3] = vel[0], vel[1]
         t = t_ns / 1e9
         tau_cmd, T = self.ctrl.step(k, t, x)
         out = self.ctrl.out
         if not math.isfinite(tau_cmd):
             self.finish(1, f'non-finite control at step {k} (t = {t:.9g} s): not published')
             return
-        r = self.ctrl.ref.r
-        self.ref_pub.publish(fill_state(self.ref_msg, t_ns, (r[0], r[1]), (r[2], r[3]),
-                                        (T, 0.0)))
-        self.cmd_pub.publish(fill_state(self.cmd_msg, t_ns, (), (), (tau_cmd,)))
-        w = self.ctrl.w_hat
-        values = [out[4], *w.tolist(), out[6], out[7], out[1], out[2], out[3]]
-        self.state_pub.publish(fill_state(self.state_msg, t_ns, values))
+        r = self.ctrl.ref.r.tolist()
+        self.ref_pub.publish(self.ref_layout.encode(t_ns, r[0:2], r[2:4], (T, 0.0)))
+        self.cmd_pub.publish(self.cmd_layout.encode(t_ns, (), (), (tau_cmd,)))
+        o = out.tolist()
+        self.state_pub.publish(self.state_layout.encode(
+            t_ns, [o[4], *self.ctrl.w_hat.tolist(), o[6], o[7], o[1], o[2], o[3]]))
         self.ctrl.advance_reference(T)
         self.k = k + 1
 

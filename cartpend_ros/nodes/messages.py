@@ -80,6 +80,95 @@ def clock(msg: Clock, t_ns: int) -> Clock:
 
 
 _STAMP = struct.Struct('<iI')
+_CDR_LE = b'\x00\x01\x00\x00'  # CDR encapsulation header: plain CDR, little-endian
+
+
+class FixedJointState:
+    """A JointState of fixed names and array lengths, as CDR bytes, without rclpy objects.
+
+    The graph's JointStates never change shape, so their serialized form is a template in which
+    only the stamp and the doubles change. Encoding is a copy and a few ``struct.pack_into``;
+    decoding a few ``struct.unpack_from`` at known offsets (rclpy's generic path costs about
+    8 us to serialize and 25 us to deserialize one JointState here, this about 0.5 us). Bytes
+    that do not match the template (another publisher's layout) decode to None, and the caller
+    falls back to :func:`rclpy.serialization.deserialize_message`. Padding bytes are zero.
+    """
+
+    def __init__(self, names: Sequence[str], n_position: int, n_velocity: int = 0,
+                 n_effort: int = 0) -> None:
+        body = bytearray()
+
+        def align(n: int) -> None:
+            body.extend(b'\0' * ((-len(body)) % n))
+
+        body += _STAMP.pack(0, 0)
+        body += struct.pack('<I', 1) + b'\0'  # header.frame_id = ''
+        align(4)
+        # the name segments (count, then length + characters of each), compared on decode;
+        # padding between them is not (other serializers leave it uninitialized)
+        segments = [(len(body) + 4, struct.pack('<I', len(names)))]
+        body += segments[0][1]
+        for nm in names:
+            align(4)
+            raw = nm.encode() + b'\0'
+            segments.append((len(body) + 4, struct.pack('<I', len(raw)) + raw))
+            body += segments[-1][1]
+        self._segments = tuple(segments)
+        self.offsets: list[int] = []
+        self.counts = (n_position, n_velocity, n_effort)
+        self.structs = []
+        for count in self.counts:
+            align(4)
+            body += struct.pack('<I', count)
+            if count:  # as on the wire (Fast DDS typesupport): no padding before no data
+                align(8)
+            self.offsets.append(len(body) + 4)
+            self.structs.append(struct.Struct(f'<{count}d'))
+            body += b'\0' * (8 * count)
+        self.template = _CDR_LE + bytes(body)
+        self.size = len(self.template)
+
+    def encode(self, t_ns: int, position: Sequence[float] = (), velocity: Sequence[float] = (),
+               effort: Sequence[float] = ()) -> bytes:
+        """CDR bytes of the message stamped ``t_ns`` with the given values."""
+        buf = bytearray(self.template)
+        _STAMP.pack_into(buf, 4, t_ns // 1_000_000_000, t_ns % 1_000_000_000)
+        for st, off, vals in zip(self.structs, self.offsets, (position, velocity, effort),
+                                 strict=True):
+            if st.size:
+                st.pack_into(buf, off, *vals)
+        return bytes(buf)
+
+    def decode(self, data: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...],
+                                           tuple[float, ...]] | None:
+        """(t_ns, position, velocity, effort), or None if ``data`` has another layout."""
+        if len(data) != self.size:
+            return None
+        for start, seg in self._segments:
+            if data[start:start + len(seg)] != seg:
+                return None
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        p, v, e = (st.unpack_from(data, off) for st, off in zip(self.structs, self.offsets,
+                                                                 strict=True))
+        return sec * 1_000_000_000 + nsec, p, v, e
+
+
+def decode_joint_state(layout: FixedJointState, data: bytes
+                       ) -> tuple[int, tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """Decode with the fast layout, or with rclpy for a message of another shape."""
+    out = layout.decode(data)
+    if out is not None:
+        return out
+    from rclpy.serialization import deserialize_message
+
+    msg = deserialize_message(data, JointState)
+    return (stamp_ns(msg.header.stamp), tuple(msg.position), tuple(msg.velocity),
+            tuple(msg.effort))
+
+
+def clock_bytes(t_ns: int) -> bytes:
+    """CDR bytes of a rosgraph_msgs/Clock at ``t_ns``."""
+    return _CDR_LE + _STAMP.pack(t_ns // 1_000_000_000, t_ns % 1_000_000_000)
 
 
 def raw_stamp_ns(data: bytes) -> int:

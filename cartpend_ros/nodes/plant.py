@@ -24,16 +24,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Int64, String
 
 from cartpend_ros.core.runtime import PlantSim
-from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, GraphNode, run_node
+from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, STATUS_QOS, GraphNode, run_node
 from cartpend_ros.nodes.messages import (
+    CART,
     JOINTS,
     PROGRESS_TOPIC,
     READY_TOPIC,
     STATUS_LABELS,
-    clock,
-    fill_state,
-    joint_state,
-    stamp_ns,
+    FixedJointState,
+    clock_bytes,
+    decode_joint_state,
 )
 
 PROGRESS_EVERY = 1000  # steps between progress reports on /plant/status (lockstep)
@@ -55,14 +55,14 @@ class PlantNode(GraphNode):
         self.realtime = exp.mode == 'realtime'
         self.k = 0  # the step whose state was published last
         self.applied = 0.0  # force applied over the previous step
-        self.js = joint_state(JOINTS)
-        self.clk = Clock()
-        self.status = joint_state(STATUS_LABELS)
+        self.js_layout = FixedJointState(JOINTS, 2, 2, 2)
+        self.effort_layout = FixedJointState(CART, 0, 0, 1)
+        self.status_layout = FixedJointState(STATUS_LABELS, len(STATUS_LABELS))
         self.js_pub = self.create_publisher(JointState, '/joint_states', DATA_QOS)
         self.clock_pub = self.create_publisher(Clock, '/clock', DATA_QOS)
-        self.status_pub = self.create_publisher(JointState, '/plant/status', LATCHED_QOS)
+        self.status_pub = self.create_publisher(JointState, '/plant/status', STATUS_QOS)
         self.effort_sub = self.create_subscription(JointState, '/effort', self.on_effort,
-                                                   DATA_QOS)
+                                                   DATA_QOS, raw=True)
         self.peers = {'ismc_controller'}
         if self.with_attacker:
             self.peers.add('fdi_attacker')
@@ -123,11 +123,12 @@ class PlantNode(GraphNode):
         """Publish the state of step self.k (and /clock)."""
         x = self.sim.x
         t_ns = self.k * self.dt_ns
-        fill_state(self.js, t_ns, (x[0], x[1]), (x[2], x[3]), (self.applied, 0.0))
+        xs = x.tolist()
+        js = self.js_layout.encode(t_ns, xs[0:2], xs[2:4], (self.applied, 0.0))
         self.pub_time = time.monotonic()
         self.last_publish = self.pub_time
-        self.js_pub.publish(self.js)
-        self.clock_pub.publish(clock(self.clk, t_ns))
+        self.js_pub.publish(js)
+        self.clock_pub.publish(clock_bytes(t_ns))
         if not self.realtime and self.k % PROGRESS_EVERY == 0:
             self.publish_status()
 
@@ -138,22 +139,22 @@ class PlantNode(GraphNode):
         self.applied = tau
         self.k = k + 1
 
-    def on_effort(self, msg: JointState) -> None:
-        t_ns = stamp_ns(msg.header.stamp)
+    def on_effort(self, data: bytes) -> None:
+        t_ns, _, _, effort = decode_joint_state(self.effort_layout, data)
         if not self.started or self.exit_code is not None:
             return
-        if len(msg.effort) < 1 or not math.isfinite(msg.effort[0]):
+        if len(effort) < 1 or not math.isfinite(effort[0]):
             self.publish_status(error=True)
             self.finish(1, f'/effort of t = {t_ns / 1e9:.9g} s is not a finite force')
             return
         if self.realtime:
-            self.on_effort_realtime(t_ns, float(msg.effort[0]))
+            self.on_effort_realtime(t_ns, float(effort[0]))
             return
         if t_ns != self.k * self.dt_ns or self.k >= self.n_steps:
             self.stray += 1
             self.get_logger().warning(f'ignored /effort stamped {t_ns} ns at step {self.k}')
             return
-        self.integrate(float(msg.effort[0]))
+        self.integrate(float(effort[0]))
         if self.k >= self.n_steps:
             self.publish_status(done=True)
             wall = time.monotonic() - self.t_first
@@ -238,8 +239,7 @@ class PlantNode(GraphNode):
         k = min(self.k, max(self.n_steps - 1, 0)) if not done else self.n_steps
         values = (float(self.k), float(self.n_steps), float(done), float(self.late),
                   float(self.missing), float(self.safe), self.latency, float(error))
-        fill_state(self.status, k * self.dt_ns, values)
-        self.status_pub.publish(self.status)
+        self.status_pub.publish(self.status_layout.encode(k * self.dt_ns, values))
 
 
 def main(args: Sequence[str] | None = None) -> int:

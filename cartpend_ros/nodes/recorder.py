@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Int64
 
 from cartpend_ros.core.errors import InputError
-from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, GraphNode, run_node
+from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, STATUS_QOS, GraphNode, run_node
 from cartpend_ros.nodes.messages import (
     EXPERIMENT_TOPIC,
     PER_STEP_TOPICS,
@@ -104,7 +104,7 @@ class RecorderNode(GraphNode):
         self.subs = []
         for t in self.topics:
             msg_type = Clock if t == '/clock' else JointState
-            qos = LATCHED_QOS if t == '/plant/status' else DATA_QOS
+            qos = STATUS_QOS if t == '/plant/status' else DATA_QOS
             sub = self.create_subscription(msg_type, t, self._callback(t), qos, raw=True)
             self.subs.append(sub)
             if t != '/plant/status':

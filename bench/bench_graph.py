@@ -1,0 +1,235 @@
+#!/usr/bin/env python3
+"""Benchmark the ROS 2 graph against the bare rclpy floor, measured side by side in one run.
+
+    python bench/bench_graph.py [--quick] [--steps N] [--repeat R] [--realtime-s S]
+
+Figures (medians of R repetitions):
+
+- bare floor: ``bench/bare_pipeline.py`` (3-hop JointState lockstep, raw subscriber), with
+  ``EventsExecutor`` and ``SingleThreadedExecutor``, with the minimal 4 topics and with the real
+  graph's 7 per-step topics;
+- the real graph in lockstep, with and without the recorder (steps/s from the plant's own
+  ``done: N steps in X s`` line: the loop alone, without start-up);
+- time from starting the four processes to the first step;
+- realtime mode at 1/dt = 1 kHz: on-time share, state-to-effort latency p50/p99/max (from the
+  bag's /plant/status), late and missing commands;
+- peak RSS of each node (VmHWM at exit is not available after the fact, so the maximum VmRSS
+  sampled while it ran).
+
+Writes bench/results_graph.json. Exits non-zero if a figure cannot be measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from cartpend_ros.experiment import dump_experiment, load_experiment  # noqa: E402
+from cartpend_ros.graph import (  # noqa: E402
+    allocate_domain,
+    graph_environment,
+    run_experiment_graph,
+    start_node,
+)
+
+DONE = re.compile(r'done: (\d+) steps in ([0-9.]+) s')
+
+
+def bare(executor: str, topics: str, steps: int) -> float:
+    lease = allocate_domain()
+    env = graph_environment(lease.domain_id)
+    script = str(REPO / 'bench' / 'bare_pipeline.py')
+    try:
+        others = [subprocess.Popen([sys.executable, script, role, executor, topics, str(steps)],
+                                   env=env, stdout=subprocess.DEVNULL)
+                  for role in ('sink', 'hop2', 'hop1')]
+        out = subprocess.run([sys.executable, script, 'master', executor, topics, str(steps)],
+                             env=env, capture_output=True, text=True, timeout=600, check=False)
+        for p in others:
+            p.wait(60)
+    finally:
+        lease.close()
+    if out.returncode != 0:
+        raise RuntimeError(f'bare pipeline failed: {out.stderr.strip()}')
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+class RssSampler:
+    """Samples VmRSS of given PIDs every 0.5 s in a thread; keeps the maximum per name."""
+
+    def __init__(self) -> None:
+        self.pids: dict[str, int] = {}
+        self.peak: dict[str, int] = {}
+        self.stop = False
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self) -> None:
+        while not self.stop:
+            for name, pid in list(self.pids.items()):
+                try:
+                    text = Path(f'/proc/{pid}/status').read_text()
+                except OSError:
+                    continue
+                m = re.search(r'VmRSS:\s+(\d+) kB', text)
+                if m:
+                    self.peak[name] = max(self.peak.get(name, 0), int(m.group(1)) * 1024)
+            time.sleep(0.5)
+
+
+def graph_lockstep(config: Path, duration: float, recorder: bool, tmp: Path
+                   ) -> tuple[float, float, dict[str, int]]:
+    """(steps/s of the loop, seconds from process start to step 0, peak RSS per node)."""
+    exp = load_experiment(config, {'duration': duration}, name='bench')
+    rundir = Path(tempfile.mkdtemp(dir=tmp))
+    sampler = RssSampler()
+    t0 = time.time()
+    if recorder:
+        # the real thing, through the supervisor
+        watcher = threading.Thread(target=_watch_pids, args=(rundir, sampler), daemon=True)
+        watcher.start()
+        res = run_experiment_graph(exp, rundir, quiet=True)
+        if res.exit_code != 0:
+            raise RuntimeError(f'graph failed: {res.message}')
+    else:
+        (rundir / 'config.yaml').write_text(dump_experiment(exp))
+        lease = allocate_domain()
+        env = graph_environment(lease.domain_id)
+        extra = ['-p', 'graph.recorder:=false']
+        procs = [start_node(n, rundir / 'config.yaml', rundir / 'logs', env, extra)
+                 for n in ('fdi_attacker', 'ismc_controller', 'plant')]
+        for p in procs:
+            sampler.pids[p.name] = p.popen.pid
+        try:
+            deadline = time.monotonic() + 600
+            while time.monotonic() < deadline and not DONE.search(_text(procs[2].log)):
+                if any(p.popen.poll() is not None for p in procs):
+                    raise RuntimeError('a node exited: ' + procs[2].tail())
+                time.sleep(0.2)
+        finally:
+            for p in reversed(procs):
+                p.stop()
+            lease.close()
+    sampler.stop = True
+    log = _text(rundir / 'logs' / 'plant.log')
+    m = DONE.search(log)
+    if not m:
+        raise RuntimeError(f'no done line in the plant log:\n{log[-2000:]}')
+    n, wall = int(m.group(1)), float(m.group(2))
+    ready = re.search(r'\[INFO\] \[([0-9.]+)\] \[plant\]: graph ready', log)
+    startup = float(ready.group(1)) - t0 if ready else float('nan')
+    return n / wall, startup, dict(sampler.peak)
+
+
+def _watch_pids(rundir: Path, sampler: RssSampler) -> None:
+    """Find the node processes of a supervised run (by their log path) and sample them."""
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(sampler.pids) < 4 and not sampler.stop:
+        for pid in os.listdir('/proc'):
+            if not pid.isdigit():
+                continue
+            try:
+                cmd = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
+            except OSError:
+                continue
+            if str(rundir / 'config.yaml').encode() in cmd:
+                name = Path(cmd[1].decode() if len(cmd) > 1 else cmd[0].decode()).name
+                if name in ('plant', 'ismc_controller', 'fdi_attacker', 'recorder'):
+                    sampler.pids.setdefault(name, int(pid))
+        time.sleep(0.2)
+
+
+def _text(path: Path) -> str:
+    try:
+        return path.read_text(errors='replace')
+    except OSError:
+        return ''
+
+
+def realtime(config: Path, seconds: float, tmp: Path) -> dict[str, float]:
+    import numpy as np
+
+    from cartpend_ros.analysis.bag import read_bag
+
+    exp = load_experiment(config, {'duration': seconds, 'mode': 'realtime'}, name='rt')
+    rundir = Path(tempfile.mkdtemp(dir=tmp))
+    res = run_experiment_graph(exp, rundir, quiet=True)
+    if res.exit_code != 0:
+        raise RuntimeError(f'realtime graph failed: {res.message}')
+    cols = read_bag(rundir / 'bag').columns
+    lat = cols['latency']
+    ok = np.isfinite(lat)
+    return {
+        'steps': float(len(lat)),
+        'on_time_share': float(ok.mean()),
+        'latency_p50_ms': float(np.percentile(lat[ok], 50) * 1e3),
+        'latency_p99_ms': float(np.percentile(lat[ok], 99) * 1e3),
+        'latency_max_ms': float(lat[ok].max() * 1e3),
+        'late': float(np.nansum(cols['late'])),
+        'missing': float(np.nansum(cols['missing'])),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true', help='fewer steps and repetitions')
+    ap.add_argument('--steps', type=int, default=None)
+    ap.add_argument('--repeat', type=int, default=None)
+    ap.add_argument('--realtime-s', type=float, default=None)
+    ap.add_argument('--out', default=str(REPO / 'bench' / 'results_graph.json'))
+    args = ap.parse_args()
+    steps = args.steps or (3000 if args.quick else 20000)
+    repeat = args.repeat or (1 if args.quick else 3)
+    rt_s = args.realtime_s or (5.0 if args.quick else 60.0)
+    config = REPO / 'config' / 'paper.yaml'
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    results: dict[str, object] = {'steps': steps, 'repeat': repeat}
+    with tempfile.TemporaryDirectory() as tmpd:
+        tmp = Path(tmpd)
+        bare_res = {}
+        for ex in ('events', 'single'):
+            for tp in ('minimal', 'graph'):
+                vals = [bare(ex, tp, steps) for _ in range(repeat)]
+                bare_res[f'{ex}_{tp}'] = statistics.median(vals)
+                print(f'bare {ex:6s} {tp:7s}: {bare_res[f"{ex}_{tp}"]:8.0f} steps/s', flush=True)
+        results['bare_steps_per_s'] = bare_res
+        rec, norec, startups, rss = [], [], [], {}
+        for _ in range(repeat):
+            sps, start, peak = graph_lockstep(config, steps / 1000.0, True, tmp)
+            rec.append(sps)
+            startups.append(start)
+            rss = {k: max(v, rss.get(k, 0)) for k, v in peak.items()}
+            sps2, _, _ = graph_lockstep(config, steps / 1000.0, False, tmp)
+            norec.append(sps2)
+        results['graph_steps_per_s_recorded'] = statistics.median(rec)
+        results['graph_steps_per_s_unrecorded'] = statistics.median(norec)
+        results['graph_startup_s'] = statistics.median(startups)
+        results['graph_peak_rss_bytes'] = rss
+        print(f'graph recorded: {results["graph_steps_per_s_recorded"]:.0f} steps/s, '
+              f'unrecorded: {results["graph_steps_per_s_unrecorded"]:.0f} steps/s, '
+              f'start-up {results["graph_startup_s"]:.2f} s', flush=True)
+        results['ratio_recorded_to_bare_events_graph'] = (
+            results['graph_steps_per_s_recorded'] / bare_res['events_graph'])
+        results['ratio_recorded_to_bare_events_minimal'] = (
+            results['graph_steps_per_s_recorded'] / bare_res['events_minimal'])
+        results['realtime'] = realtime(config, rt_s, tmp)
+        print(f'realtime {rt_s:.0f} s: {results["realtime"]}', flush=True)
+    Path(args.out).write_text(json.dumps(results, indent=2) + '\n')
+    print(f'wrote {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
