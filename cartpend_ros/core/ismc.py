@@ -169,7 +169,7 @@ def lambda_min_sym(M: F64, n: int, work: F64) -> float:
     for i in range(1, n):
         if work[i * n + i] < m:
             m = work[i * n + i]
-    return m
+    return float(m)
 
 
 @njit(cache=True)

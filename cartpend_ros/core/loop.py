@@ -207,7 +207,8 @@ class _Prepared:
                     self.cact.centers.shape, self.rp.shape, self.na.shape, self.nd.shape)
 
 
-def _columns_selection(n: int, record: Sequence[str] | None) -> tuple[list[str], NDArray[np.int64]]:
+def _columns_selection(n: int, record: Sequence[str] | None
+                       ) -> tuple[list[str], NDArray[np.int64]]:
     names = list(table_columns(n))
     if record is None:
         return names, np.arange(len(names), dtype=np.int64)

@@ -108,7 +108,8 @@ class PlantParams:
                        choices=('linear', 'nonlinear'))
     substeps: int = param(1, doc='RK4 substeps per control period', lo=1, hi=1000)
     delta_cm: float = param(0.0, unit='N*s/m', doc='uncertainty added to c_m in the plant only')
-    delta_cM: float = param(0.0, unit='N*m*s/rad', doc='uncertainty added to c_M in the plant only')
+    delta_cM: float = param(0.0, unit='N*m*s/rad',
+                            doc='uncertainty added to c_M in the plant only')
     disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
     effort_timeout: float = param(2.0, unit='s', doc='lockstep watchdog: wall time to wait for '
                                   '/effort of a step', lo=0.0, lo_open=True, hi=3600.0)
@@ -235,12 +236,12 @@ class Experiment:
     @property
     def dt_ns(self) -> int:
         """Control period in integer nanoseconds."""
-        return int(round(self.dt * 1e9))
+        return round(self.dt * 1e9)
 
     def n_steps(self, duration: float | None = None) -> int:
         """Number of control steps k = 0 ... n-1 in ``duration`` (default: the experiment's)."""
         d = self.duration if duration is None else duration
-        return int(round(d * 1e9)) // self.dt_ns
+        return round(d * 1e9) // self.dt_ns
 
     def replace(self, **changes: Any) -> Experiment:
         """A copy with top-level fields replaced (no validation; use the loader for that)."""

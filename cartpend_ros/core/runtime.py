@@ -67,7 +67,7 @@ class ReferenceModel:
 
 
 class PlantSim:
-    """The plant of (1) or (2) with its disturbance; state x (4,) = [x, theta, x_dot, theta_dot]."""
+    """The plant of (1) or (2) and its disturbance; x (4,) = [x, theta, x_dot, theta_dot]."""
 
     def __init__(self, exp: Experiment, n_steps: int) -> None:
         p = exp.plant

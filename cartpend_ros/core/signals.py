@@ -58,7 +58,7 @@ def reference_input(rp: F64, t: float) -> float:
     kind = int(rp[0])
     A = rp[1]
     if kind == REF_SINE:
-        return A * np.sin(rp[2] * t + rp[3])
+        return float(A * np.sin(rp[2] * t + rp[3]))
     if kind == REF_STEP:
         return A if t >= rp[4] else 0.0
     if kind == REF_CHIRP:
@@ -69,7 +69,7 @@ def reference_input(rp: F64, t: float) -> float:
             phi = f0 * t + (f1 - f0) * t * t / (2.0 * Ts)
         else:
             phi = f0 * Ts + (f1 - f0) * Ts / 2.0 + f1 * (t - Ts)
-        return A * np.sin(phi)
+        return float(A * np.sin(phi))
     if kind == REF_MULTISINE:
         m = int(rp[7])
         s = 0.0
@@ -89,11 +89,11 @@ def disturbance(dp: F64, t: float, e1: float, n_k: float) -> float:
     """w_d at t (s), given the cart tracking error ``e1`` (m) and the k-th noise draw ``n_k``."""
     kind = int(dp[0])
     if kind == DIST_PAPER:
-        return dp[1] * np.sin(e1 * t)
+        return float(dp[1] * np.sin(e1 * t))
     if kind == DIST_SINE:
-        return dp[1] * np.sin(dp[2] * t)
+        return float(dp[1] * np.sin(dp[2] * t))
     if kind == DIST_NOISE:
-        return dp[1] * n_k
+        return float(dp[1] * n_k)
     return 0.0
 
 

@@ -59,7 +59,7 @@ def _plain(v: Any) -> Any:
     return list(v)
 
 
-class GraphNode(Node):
+class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
     """Base of the four nodes: validated experiment, readiness handshake, exit code."""
 
     def __init__(self, node_name: str, argv: Sequence[str]) -> None:

@@ -178,4 +178,4 @@ def raw_stamp_ns(data: bytes) -> int:
     right after the 4-byte CDR encapsulation header; only little-endian CDR is produced here.
     """
     sec, nsec = _STAMP.unpack_from(data, 4)
-    return sec * 1_000_000_000 + nsec
+    return int(sec) * 1_000_000_000 + int(nsec)

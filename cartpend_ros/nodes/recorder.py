@@ -88,7 +88,7 @@ class RecorderNode(GraphNode):
         self.writer.set_custom_data('cartpend_ros.experiment', exp.name)
         self.writer.set_custom_data('cartpend_ros.n_steps', str(self.n_steps))
         self.writer.open()
-        self.storage = self.writer.storage
+        self.storage: Any = self.writer.storage  # rosbags' McapWriter (chunk control)
         self.topics = [t for t in TOPICS
                        if self.with_attacker or t not in ('/effort_cmd', '/attack/signal')]
         conn = self.writer.add_connection(EXPERIMENT_TOPIC, 'std_msgs/msg/String',
