@@ -10,12 +10,14 @@ export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
 .PHONY: setup run sim test test-fast lint bench soak clean
 
-# Idempotent: (re)installs only when requirements.txt or setup.py changed.
+# Idempotent: (re)installs only when requirements.txt or setup.py changed. --use-pep517: an
+# editable wheel puts the console scripts in .venv/bin (the legacy `setup.py develop` would
+# honour setup.cfg's ament script_dir and put them in .venv/lib/cartpend_ros).
 setup: $(STAMP)
 $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --disable-pip-version-check -r requirements.txt
-	$(VPY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(VPY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation --use-pep517 -e .
 	touch $(STAMP)
 
 # The main job: the paper experiment through the ROS 2 graph, then its run directory.
