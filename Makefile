@@ -8,7 +8,7 @@ CONFIG  ?= config/paper.yaml
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: setup run sim test test-fast lint bench soak clean
+.PHONY: setup run sim test test-fast lint bench bench-sweep soak clean
 
 # Idempotent: (re)installs only when requirements.txt or setup.py changed. --use-pep517: an
 # editable wheel puts the console scripts in .venv/bin (the legacy `setup.py develop` would
@@ -38,8 +38,14 @@ test: lint
 test-fast: setup
 	$(VPY) -m pytest -q -m "not ros and not slow"
 
+# Every benchmark (under 15 minutes here), then the table into the README.
 bench: setup
 	$(VPY) bench/run_all.py
+	$(VPY) scripts/update_readme.py
+
+# The 10,000-sample sweep throughput, on its own (minutes).
+bench-sweep: setup
+	$(VPY) bench/bench_sweep.py --samples 10000
 
 soak: setup
 	$(VPY) bench/bench_soak.py

@@ -219,6 +219,12 @@ class StatusListener:
     def spin(self, timeout: float) -> None:
         self.executor.spin_once(timeout_sec=timeout)
 
+    def drain(self, seconds: float) -> None:
+        """Handle pending status messages for up to ``seconds`` (until done or an error)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not (self.done or self.error):
+            self.spin(0.05)
+
     def close(self) -> None:
         import rclpy
 
@@ -280,7 +286,9 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
         for s in old:
             signal.signal(s, on_signal)
         runtime = ['-p', f'graph.attacker:={"true" if attacker else "false"}',
-                   '-p', f'graph.name:={exp.name}']
+                   '-p', f'graph.name:={exp.name}', '-p', 'graph.supervised:=true']
+        # The listener first: the plant waits for it (graph.supervised) before step 0.
+        listener = StatusListener(lease.domain_id)
         for name in NODES:
             if name == 'fdi_attacker' and not attacker:
                 continue
@@ -290,7 +298,6 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
             if name == 'ismc_controller' and not attacker:
                 extra += ['-r', 'effort_cmd:=effort']
             procs[name] = start_node(name, config, rundir / 'logs', env, extra)
-        listener = StatusListener(lease.domain_id)
         result = _supervise(exp, procs, listener, tty, quiet, shm)
         result.rundir, result.bag = rundir, bag
     except Interrupted:
@@ -319,13 +326,18 @@ def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusL
     while True:
         listener.spin(0.05)
         shm.poll()
-        for p in procs.values():
-            code = p.popen.poll()
-            if code is None:
-                continue
-            if p is recorder and listener.done:
-                break  # the recorder exits by itself once the bag is complete
-            return _failure(procs, p, code, listener)
+        exited = [(p, c) for p in procs.values() if (c := p.popen.poll()) is not None]
+        if exited:
+            # A node's last status (done, or the watchdog's error) may still be in flight:
+            # read it before judging the exit.
+            listener.drain(1.0)
+            p, code0 = exited[0]
+            code: int | None = code0
+            if not (p is recorder and code == 0 and listener.done):
+                if listener.error and 'plant' in procs:
+                    p, code = procs['plant'], procs['plant'].popen.poll()
+                return _failure(procs, p, code, listener)
+            # the recorder exits by itself once the bag is complete
         if listener.error:
             plant = procs['plant']
             with contextlib.suppress(subprocess.TimeoutExpired):

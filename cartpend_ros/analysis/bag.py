@@ -282,7 +282,10 @@ class _Decoder:
         """All stamps (n,) and cells (n, n_cells), in file order."""
         if not self.stamps:
             return np.zeros(0, dtype=np.int64), np.zeros((0, len(self.cells)))
-        return np.concatenate(self.stamps), np.concatenate(self.values)
+        if len(self.stamps) > 1:  # keep one copy only: the pieces are dropped
+            self.stamps = [np.concatenate(self.stamps)]
+            self.values = [np.concatenate(self.values)]
+        return self.stamps[0], self.values[0]
 
     def cell(self, fld: str, name: str) -> int | None:
         """Index of the cell (field, name) in :meth:`result`'s columns, or None."""

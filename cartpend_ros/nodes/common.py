@@ -9,7 +9,9 @@ master, starts step 0 once it has heard every peer and its own endpoints have ma
 
 Runtime parameters that are not part of the experiment: ``graph.attacker`` (bool, default true;
 false when the controller publishes ``/effort`` itself) and ``graph.recorder`` (bool, default
-true), ``graph.name`` (the experiment's name, for the bag's metadata).
+true), ``graph.name`` (the experiment's name, for the bag's metadata), ``graph.supervised``
+(bool, default false; true when the graph script follows ``/plant/status``, which the plant
+then waits for as well).
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ LATCHED_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST, depth=5000,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RUNTIME_PARAMETERS = ('use_sim_time', 'graph.attacker', 'graph.recorder', 'graph.name')
+RUNTIME_PARAMETERS = ('use_sim_time', 'graph.attacker', 'graph.recorder', 'graph.name',
+                      'graph.supervised')
 
 
 def params_files(argv: Sequence[str]) -> list[str]:
@@ -69,6 +72,7 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         self.done = Future()
         self.with_attacker = bool(self._runtime('graph.attacker', True))
         self.with_recorder = bool(self._runtime('graph.recorder', True))
+        self.supervised = bool(self._runtime('graph.supervised', False))
         self.exp, self.file_experiment = self._load_experiment(node_name, argv)
         self.n_steps = self.exp.n_steps()
         self._ready_checks: list[tuple[str, Callable[[], int], int]] = []

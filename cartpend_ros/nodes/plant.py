@@ -42,6 +42,7 @@ PROGRESS_EVERY = 1000  # steps between progress reports on /plant/status (lockst
 # publishers' keep-all histories (Fast DDS gives up on a publish once a reliable reader is
 # max_samples = 5000 messages behind).
 RECORDER_LAG_MAX = 1000
+RECORDER_SILENT_MIN_S = 30.0  # wall s without /recorder/progress while held back
 
 
 class PlantNode(GraphNode):
@@ -73,7 +74,8 @@ class PlantNode(GraphNode):
                                                   LATCHED_QOS)
         self.expect_subscribers(self.js_pub, 1 + int(self.with_attacker) + int(self.with_recorder))
         self.expect_subscribers(self.clock_pub, int(self.with_recorder))
-        self.expect_subscribers(self.status_pub, int(self.with_recorder))
+        self.expect_subscribers(self.status_pub,
+                                int(self.with_recorder) + int(self.supervised))
         self.expect_publisher(self.effort_sub)
         self.steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.started = False
@@ -181,7 +183,8 @@ class PlantNode(GraphNode):
         now = time.monotonic()
         if self.held_back:
             silent = now - max(self.last_progress, self.last_publish)
-            if silent > self.exp.plant.effort_timeout:
+            # a recorder draining a backlog on a loaded machine gets more slack than /effort
+            if silent > max(RECORDER_SILENT_MIN_S, 5.0 * self.exp.plant.effort_timeout):
                 self.publish_status(error=True)
                 self.finish(1, f'/recorder/progress silent for {silent:.1f} s at step {self.k}:'
                             f' the recorder stopped recording ({self.recorded} steps recorded)')
