@@ -45,7 +45,7 @@ def machine() -> dict[str, object]:
         from importlib.metadata import version
 
         rclpy = version('ros-jazzy-rclpy')
-    except Exception:  # noqa: BLE001 - informational only
+    except Exception:
         rclpy = 'unknown'
     return {'date': datetime.now(UTC).strftime('%Y-%m-%d'), 'cpu': cpu, 'cores': os.cpu_count(),
             'python': platform.python_version(), 'numpy': numpy.__version__,
@@ -111,8 +111,8 @@ def render(res: dict[str, object]) -> str:
             f'{fmt(b["single_graph"])}',
             f'{fmt(graph["ratio_recorded_to_bare_events_minimal"])}, '
             f'{fmt(graph["ratio_recorded_to_bare_events_graph"])}')
-        row('lockstep graph without recorder (steps/s)', fmt(graph['graph_steps_per_s_unrecorded']),
-            '', '')
+        row('lockstep graph without recorder (steps/s)',
+            fmt(graph['graph_steps_per_s_unrecorded']), '', '')
         row('time from starting the graph to its first step', f'{fmt(graph["graph_startup_s"])} s',
             '', '')
         rt = graph['realtime']
@@ -127,8 +127,8 @@ def render(res: dict[str, object]) -> str:
     if isinstance(bag, dict) and bag:
         c = bag['cases']
         row('bag → run table (µs per message, cold, 60 s bag)',
-            f'{fmt(c["read_bag"]["us_per_message"])} (peak RSS {fmt(c["read_bag"]["peak_rss_mib"])}'
-            ' MiB)',
+            f'{fmt(c["read_bag"]["us_per_message"])} '
+            f'(peak RSS {fmt(c["read_bag"]["peak_rss_mib"])} MiB)',
             f'rosbags AnyReader + deserialize {fmt(c["rosbags"]["us_per_message"])}; mcap_ros2 '
             f'{fmt(c["mcap_ros2"]["us_per_message"])}; raw MCAP records '
             f'{fmt(c["mcap_raw"]["us_per_message"])}',
