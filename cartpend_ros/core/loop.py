@@ -222,7 +222,7 @@ def _columns_selection(n: int, record: Sequence[str] | None
 
 
 def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
-                   record: Sequence[str] | None = None, with_lambda: bool = True
+                   record: Sequence[str] | None = None, with_lambda: bool | None = None
                    ) -> list[SimResult]:
     """Simulate many experiments, grouped along a leading batch axis and run in parallel.
 
@@ -232,7 +232,8 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
         attack-state size) go in one group.
     duration : seconds (default: each experiment's own ``duration``); a whole multiple of dt.
     record : run-table columns to keep (default: all); fewer columns, less memory.
-    with_lambda : compute lambda_min(M) at every step (a small eigenvalue problem).
+    with_lambda : compute lambda_min(M) at every step (a small eigenvalue problem, half the
+        cost of a step); default: when ``lambda_min_M`` is among the recorded columns.
 
     Returns
     -------
@@ -249,6 +250,7 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
         n_steps = int(key[0])  # type: ignore[call-overload]
         first = members[0][1]
         names, sel = _columns_selection(first.n, record)
+        lam = ('lambda_min_M' in names) if with_lambda is None else with_lambda
         B = len(members)
         out = np.empty((B, n_steps, len(sel)))
         failed = np.full(B, -1, dtype=np.int64)
@@ -264,7 +266,7 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
                   np.array([p.aact.kind for _, p in members], dtype=np.int64),
                   np.ascontiguousarray(np.stack([p.aact.centers for _, p in members])),
                   np.array([p.aact.width for _, p in members]), stack('ast'), stack('na'),
-                  stack('nd'), with_lambda, sel, out, failed)
+                  stack('nd'), lam, sel, out, failed)
         for b, (i, prep) in enumerate(members):
             cols = {name: out[b, :, j] for j, name in enumerate(names)}
             f = int(failed[b])
@@ -275,6 +277,7 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
 
 
 def simulate(exp: Experiment, duration: float | None = None, *,
-             record: Sequence[str] | None = None, with_lambda: bool = True) -> SimResult:
+             record: Sequence[str] | None = None, with_lambda: bool | None = None
+             ) -> SimResult:
     """Simulate one experiment (model.md section 6); ``simulate_batch`` of one."""
     return simulate_batch([exp], duration, record=record, with_lambda=with_lambda)[0]

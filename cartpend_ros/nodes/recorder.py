@@ -143,8 +143,9 @@ class RecorderNode(GraphNode):
     def publish_progress(self) -> None:
         """Steps fully recorded (the minimum over the per-step topics), for the plant."""
         done = min((self.counts[t] for t in PER_STEP_TOPICS if t in self.counts), default=0)
-        self.progress_msg.data = done
-        self.progress_pub.publish(self.progress_msg)
+        if done != self.progress_msg.data:
+            self.progress_msg.data = done
+            self.progress_pub.publish(self.progress_msg)
 
     def _flush_chunk(self) -> None:
         if self.storage.chunk.bio.tell():
@@ -156,6 +157,10 @@ class RecorderNode(GraphNode):
         return all(self.counts[t] >= self.n_steps for t in PER_STEP_TOPICS if t in self.counts)
 
     def on_timer(self) -> None:
+        if not self.closed:
+            # Also on a timer: the /joint_states count alone stops once the plant holds a step
+            # back, while the other topics are still draining (that deadlocked a loaded run).
+            self.publish_progress()
         if self.done_at is None or self.closed:
             return
         # The grace period runs from the last message, not from done: a recorder that lags
