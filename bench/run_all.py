@@ -24,7 +24,7 @@ BENCH = REPO / 'bench'
 SCRIPTS = [
     ('core', ['bench_core.py'], 'results_core.json'),
     ('bag', ['bench_bag.py'], 'results_bag.json'),
-    ('graph', ['bench_graph.py'], 'results_graph.json'),
+    ('graph', ['bench_graph.py', '--steps', '10000'], 'results_graph.json'),
     ('sweep', ['bench_sweep.py', '--samples', '1000'], 'results_sweep_1000.json'),
 ]
 
