@@ -655,7 +655,7 @@ def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: boo
     chunk) when memory allows."""
     if not exps:
         return 1
-    from cartpend_ros.core.loop import table_columns
+    from cartpend_ros.core.columns import table_columns
 
     per = max(e.n_steps() * (len(table_columns(_n_weights(e))) if keep_tables
                              else len(metric_columns(_n_weights(e)))) * 8 for e in exps[:64])

@@ -25,8 +25,9 @@ from rosbags.typesys import Stores, get_typestore
 from cartpend_ros import cli
 from cartpend_ros.analysis.bag import BagData, analyze_bag, joint_state_layout, read_bag
 from cartpend_ros.analysis.table import read_table
+from cartpend_ros.core.columns import table_columns
 from cartpend_ros.core.errors import BagError
-from cartpend_ros.core.loop import simulate, table_columns
+from cartpend_ros.core.loop import simulate
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.experiment import dump_experiment, load_experiment
 

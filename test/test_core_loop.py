@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from cartpend_ros.core.columns import table_columns
 from cartpend_ros.core.errors import InputError
-from cartpend_ros.core.loop import SimResult, simulate, simulate_batch, table_columns
+from cartpend_ros.core.loop import SimResult, simulate, simulate_batch
 from cartpend_ros.core.params import Experiment
 
 PAPER = Experiment(name='paper')

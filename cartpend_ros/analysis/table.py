@@ -31,27 +31,15 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from cartpend_ros.core.columns import BASE_COLUMNS, REALTIME_COLUMNS, SIM_EXTRA_COLUMNS
 from cartpend_ros.core.errors import InputError
 
 F64 = NDArray[np.float64]
 
-RUN_TABLE_COLUMNS: tuple[str, ...] = (
-    't', 'x', 'theta', 'x_dot', 'theta_dot',
-    'x_ref', 'theta_ref', 'x_dot_ref', 'theta_dot_ref',
-    'effort_cmd', 'effort', 'attack', 'sliding_surface',
-)
+RUN_TABLE_COLUMNS: tuple[str, ...] = BASE_COLUMNS
 """The base columns, before ``w_hat_1 ... w_hat_n``."""
 
-EXTRA_COLUMNS: tuple[str, ...] = (
-    'reference_input',  # T(t_k), N
-    'attack_active',  # 1 while the attack window is open, else 0
-    'delta_r_hat',  # adaptive switching gain of (36)-(37), N
-    'lambda_min_M',  # smallest eigenvalue of M_k of (17)
-    'tau_1', 'tau_2', 'tau_3',  # the three terms of u_k (25), N
-    'latency',  # realtime: /joint_states k to /effort k, steady clock, s (NaN when missing)
-    'late',  # realtime: 1 if /effort k arrived after step k+1 was due
-    'missing',  # realtime: 1 if /effort k never arrived
-)
+EXTRA_COLUMNS: tuple[str, ...] = SIM_EXTRA_COLUMNS + REALTIME_COLUMNS
 """Optional columns after the weights, in this order."""
 
 STATE_NAMES: tuple[str, ...] = ('x', 'theta', 'x_dot', 'theta_dot')

@@ -26,6 +26,7 @@ from numba import njit, prange
 from numpy.typing import NDArray
 
 from cartpend_ros.core.attacks import A_NOISE, ATTACK_CODES, Q_N, attack_step, pack_attack
+from cartpend_ros.core.columns import table_columns
 from cartpend_ros.core.ismc import (
     N_OUT,
     O_DR,
@@ -55,17 +56,6 @@ from cartpend_ros.core.signals import (
 )
 
 F64 = NDArray[np.float64]
-
-BASE_COLUMNS = ('t', 'x', 'theta', 'x_dot', 'theta_dot', 'x_ref', 'theta_ref', 'x_dot_ref',
-                'theta_dot_ref', 'effort_cmd', 'effort', 'attack', 'sliding_surface')
-EXTRA_COLUMNS = ('reference_input', 'attack_active', 'delta_r_hat', 'lambda_min_M', 'tau_1',
-                 'tau_2', 'tau_3')
-
-
-def table_columns(n: int) -> tuple[str, ...]:
-    """Run-table column names for a controller with n weights (interfaces.md order)."""
-    return BASE_COLUMNS + tuple(f'w_hat_{i + 1}' for i in range(n)) + EXTRA_COLUMNS
-
 
 @dataclass
 class SimResult:
