@@ -168,6 +168,11 @@ def main() -> int:
     if role == 'master':
         dt = time.perf_counter() - state['t0']
         print(f'{steps / dt:.1f}')
+    else:
+        # linger: a publisher destroyed at once can drop what it has not delivered yet
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
     node.destroy_node()
     rclpy.try_shutdown()
     return 0 if state['done'] else 1

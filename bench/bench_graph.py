@@ -58,7 +58,11 @@ def bare(executor: str, topics: str, steps: int) -> float:
         out = subprocess.run([sys.executable, script, 'master', executor, topics, str(steps)],
                              env=env, capture_output=True, text=True, timeout=600, check=False)
         for p in others:
-            p.wait(60)
+            try:
+                p.wait(60)
+            except subprocess.TimeoutExpired:  # the master has measured; don't hang on a hop
+                p.kill()
+                p.wait()
     finally:
         lease.close()
     if out.returncode != 0:
