@@ -22,7 +22,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 BENCH = REPO / 'bench'
 SCRIPTS = [
-    ('core', ['bench_core.py'], 'results_core.json'),
+    ('core', ['bench_core.py', '--no-profile'], 'results_core.json'),
     ('bag', ['bench_bag.py'], 'results_bag.json'),
     ('graph', ['bench_graph.py', '--steps', '10000'], 'results_graph.json'),
     ('sweep', ['bench_sweep.py', '--samples', '1000'], 'results_sweep_1000.json'),

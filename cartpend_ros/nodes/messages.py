@@ -11,7 +11,6 @@ import struct
 from collections.abc import Sequence
 
 from builtin_interfaces.msg import Time
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 JOINTS = ['cart_slider', 'pendulum_joint']
@@ -45,38 +44,9 @@ def ismc_labels(n: int) -> list[str]:
             + ['delta_r_hat', 'lambda_min_M', 'tau_1', 'tau_2', 'tau_3'])
 
 
-def set_stamp(stamp: Time, t_ns: int) -> None:
-    """Write integer nanoseconds into a builtin_interfaces/Time."""
-    stamp.sec = t_ns // 1_000_000_000
-    stamp.nanosec = t_ns % 1_000_000_000
-
-
 def stamp_ns(stamp: Time) -> int:
     """Integer nanoseconds of a builtin_interfaces/Time."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def joint_state(names: Sequence[str]) -> JointState:
-    """A reusable JointState with its names set."""
-    msg = JointState()
-    msg.name = list(names)
-    return msg
-
-
-def fill_state(msg: JointState, t_ns: int, position: Sequence[float],
-               velocity: Sequence[float] = (), effort: Sequence[float] = ()) -> JointState:
-    """Fill a JointState in place: stamp, position, velocity, effort."""
-    set_stamp(msg.header.stamp, t_ns)
-    msg.position = list(position)
-    msg.velocity = list(velocity)
-    msg.effort = list(effort)
-    return msg
-
-
-def clock(msg: Clock, t_ns: int) -> Clock:
-    """Fill a rosgraph_msgs/Clock in place."""
-    set_stamp(msg.clock, t_ns)
-    return msg
 
 
 _STAMP = struct.Struct('<iI')
