@@ -33,6 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from _machine import cpu_model
+
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = ROOT / 'bench' / '.cache'
 TARGET, GOAL = 2.0, 4.0  # read_bag per message vs the rosbags loop: required, hoped for
@@ -193,14 +195,7 @@ def half_bag(bag: Path, tmp: Path) -> Path:
 def machine_info() -> dict[str, Any]:
     from importlib.metadata import version
 
-    cpu = 'unknown'
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                cpu = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return {'cpu': cpu, 'cores': os.cpu_count(), 'python': platform.python_version(),
             **{k: version(d) for k, d in (('numpy', 'numpy'), ('rosbags', 'rosbags'),
                                           ('mcap', 'mcap'), ('mcap_ros2', 'mcap-ros2-support'))},

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _machine import cpu_model
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -316,14 +317,7 @@ def machine_info() -> dict[str, Any]:
     import numba
     import scipy
 
-    cpu = 'unknown'
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                cpu = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return {'cpu': cpu, 'cores': os.cpu_count(), 'affinity': len(os.sched_getaffinity(0)),
             'numba_threads': numba.config.NUMBA_NUM_THREADS, 'python': platform.python_version(),
             'numpy': np.__version__, 'numba': numba.__version__, 'scipy': scipy.__version__,

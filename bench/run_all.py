@@ -19,6 +19,8 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+from _machine import cpu_model
+
 REPO = Path(__file__).resolve().parents[1]
 BENCH = REPO / 'bench'
 SCRIPTS = [
@@ -30,14 +32,7 @@ SCRIPTS = [
 
 
 def machine() -> dict[str, object]:
-    cpu = 'unknown'
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                cpu = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     import numba
     import numpy
 
@@ -153,6 +148,11 @@ def render(res: dict[str, object]) -> str:
 
 def main() -> int:
     only = set(sys.argv[1:])
+    unknown = only - {name for name, _, _ in SCRIPTS} - {'design'}
+    if unknown:
+        print(f'error: unknown benchmark(s) {sorted(unknown)}; choose from core, bag, graph, '
+              'sweep, design (none: all)', file=sys.stderr)
+        return 2
     res: dict[str, object] = {'machine': machine()}
     failed = []
     for name, cmd, out in SCRIPTS:
