@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import os
 import signal
 import subprocess
@@ -187,15 +188,21 @@ def start_node(name: str, params_file: Path, logdir: Path, env: dict[str, str],
 
 # -- status listener ---------------------------------------------------------------------------
 class StatusListener:
-    """A small rclpy node in the supervisor, in the run's domain, following /plant/status."""
+    """A small rclpy node in the supervisor, in the run's domain, following /plant/status.
+
+    Raw subscription, fixed-layout decoding and the EventsExecutor: in realtime mode the plant
+    publishes a status every step, and rclpy's deserialization with the SingleThreadedExecutor
+    cost the supervisor most of a core at 1 kHz (measured with py-spy), CPU the graph needs.
+    """
 
     def __init__(self, domain_id: int) -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         from sensor_msgs.msg import JointState
 
         from cartpend_ros.nodes.common import STATUS_QOS
+        from cartpend_ros.nodes.messages import STATUS_LABELS, FixedJointState
 
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.ctx = Context()
@@ -206,18 +213,38 @@ class StatusListener:
         self.n_steps = 0
         self.done = False
         self.error = False
-        self.node.create_subscription(JointState, '/plant/status', self._on_status, STATUS_QOS)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.received = 0
+        self.layout = FixedJointState(STATUS_LABELS, len(STATUS_LABELS))
+        self.node.create_subscription(JointState, '/plant/status', self._on_status, STATUS_QOS,
+                                      raw=True)
+        try:
+            self.executor = EventsExecutor(context=self.ctx)
+        except io.UnsupportedOperation:
+            # The wrapper turns faulthandler on, which needs a real stderr (not so when the
+            # caller has replaced sys.stderr); build the executor as the wrapper does.
+            from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+            self.executor = _rclpy.EventsExecutor(self.ctx)
+            self.ctx.on_shutdown(self.executor.wake)
         self.executor.add_node(self.node)
 
-    def _on_status(self, msg: Any) -> None:
-        p = msg.position
+    def _on_status(self, data: bytes) -> None:
+        from cartpend_ros.nodes.messages import decode_joint_state
+
+        self.received += 1
+        p = decode_joint_state(self.layout, data)[1]
         self.step, self.n_steps = int(p[0]), int(p[1])
         self.done = self.done or p[2] != 0.0
         self.error = self.error or p[7] != 0.0
 
     def spin(self, timeout: float) -> None:
+        """Wait up to ``timeout`` for a status, then take every one already queued."""
         self.executor.spin_once(timeout_sec=timeout)
+        for _ in range(100_000):
+            before = self.received
+            self.executor.spin_once(timeout_sec=0.0)
+            if self.received == before:
+                break
 
     def drain(self, seconds: float) -> None:
         """Handle pending status messages for up to ``seconds`` (until done or an error)."""

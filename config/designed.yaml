@@ -21,6 +21,12 @@
     mode: lockstep  # lockstep | realtime
     # seed of every random generator of the run
     seed: 0  # -
+    # realtime: SCHED_FIFO priority of every thread of the plant, controller and attacker
+    # (0: normal scheduling; the recorder runs at nice 10 in realtime mode)
+    rt_priority: 50  # -
+    # realtime: CPU wake-up latency the plant asks the kernel for during the run (PM QoS,
+    # /dev/cpu_dma_latency; 0: no deep idle states; -1: no request)
+    rt_cpu_latency: 0  # us
     # initial error e(0); the plant starts at q(0) = e0[0:2], q_dot(0) = e0[2:4]
     e0: [0.5, 0.7, 0.3, -0.1]  # m, rad, m/s, rad/s
     robot:

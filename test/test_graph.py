@@ -147,3 +147,11 @@ def test_realtime_mode_records_latency_and_missed_steps(tmp_path: Path) -> None:
     assert np.all(cols['missing'][arrived] == 0.0)
     # the state follows the applied efforts: the table is a closed loop, not noise
     assert np.all(np.isfinite(cols['x']))
+    # realtime scheduling: the loop's nodes under SCHED_FIFO (or a warning saying why not),
+    # the recorder in the background
+    logs = tmp_path / 'rt' / 'logs'
+    for node in ('plant', 'ismc_controller', 'fdi_attacker'):
+        text = (logs / f'{node}.log').read_text()
+        assert ('realtime: SCHED_FIFO priority 50 on' in text
+                or 'SCHED_FIFO 50 refused' in text), (node, text)
+    assert 'realtime: background, nice 10' in (logs / 'recorder.log').read_text()

@@ -222,6 +222,12 @@ class Experiment:
     mode: str = param('lockstep', doc='lockstep (simulation time, bit for bit) or realtime '
                       '(1/dt wall-clock timer)', choices=('lockstep', 'realtime'))
     seed: int = param(0, doc='seed of every random generator of the run', lo=0, hi=2**63 - 1)
+    rt_priority: int = param(50, doc='realtime: SCHED_FIFO priority of every thread of the plant, '
+                             'controller and attacker (0: normal scheduling; the recorder runs '
+                             'at nice 10 in realtime mode)', lo=0, hi=99)
+    rt_cpu_latency: int = param(0, unit='us', doc='realtime: CPU wake-up latency the plant asks '
+                                'the kernel for during the run (PM QoS, /dev/cpu_dma_latency; 0: '
+                                'no deep idle states; -1: no request)', lo=-1, hi=1000000)
     e0: tuple[float, ...] = param((0.5, 0.7, 0.3, -0.1), unit='m, rad, m/s, rad/s',
                                   doc='initial error e(0); the plant starts at q(0) = e0[0:2], '
                                   'q_dot(0) = e0[2:4]', length=4)

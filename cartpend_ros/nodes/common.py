@@ -16,6 +16,9 @@ then waits for as well).
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import replace
@@ -62,8 +65,82 @@ def _plain(v: Any) -> Any:
     return list(v)
 
 
+def process_threads() -> list[int]:
+    """Thread ids of this process (Linux: /proc/self/task)."""
+    try:
+        return [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:
+        return [0]
+
+
+def set_realtime_priority(priority: int) -> str:
+    """Put every thread of this process (the executor's and the DDS threads) under SCHED_FIFO
+    at ``priority``; '' on success, else why not (the caller warns and runs on).
+
+    Linux scheduling policy is per thread and threads inherit it when they are created, so the
+    threads that exist are set one by one; call again after threads have been started.
+    """
+    if not hasattr(os, 'sched_setscheduler'):
+        return 'this platform has no sched_setscheduler'
+    param = os.sched_param(priority)
+    for tid in process_threads():
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+        except ProcessLookupError:
+            continue  # the thread ended meanwhile
+        except OSError as exc:
+            return (f'SCHED_FIFO {priority} refused ({exc.strerror}); needs root or '
+                    'CAP_SYS_NICE (e.g. an rtprio limit in /etc/security/limits.conf)')
+    return ''
+
+
+class CpuLatencyRequest:
+    """A PM QoS request for at most ``us`` microseconds of CPU wake-up latency, held while the
+    object is open (the kernel drops it when /dev/cpu_dma_latency is closed).
+
+    With 0 the idle CPUs poll instead of halting. On a virtual machine a halted vCPU costs a
+    trip through the hypervisor to wake up; measured here on a realtime 1 kHz run: 98.5 % of
+    the periods on time without the request, 99.5 % with it. The price is idle CPUs that spin.
+    """
+
+    PATH = '/dev/cpu_dma_latency'
+
+    def __init__(self, us: int) -> None:
+        self.fd: int | None = None
+        self.error = ''
+        try:
+            self.fd = os.open(self.PATH, os.O_WRONLY)
+            os.write(self.fd, int(us).to_bytes(4, sys.byteorder, signed=True))
+        except OSError as exc:
+            self.error = f'{self.PATH}: {exc.strerror}'
+            self.close()
+
+    def close(self) -> None:
+        if self.fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self.fd)
+            self.fd = None
+
+
+def set_background(niceness: int) -> None:
+    """Lower the priority of every thread of this process to ``niceness`` (nice is per thread
+    on Linux)."""
+    for tid in process_threads():
+        try:
+            if os.getpriority(os.PRIO_PROCESS, tid) < niceness:
+                os.setpriority(os.PRIO_PROCESS, tid, niceness)
+        except OSError:
+            continue
+
+
 class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
     """Base of the four nodes: validated experiment, readiness handshake, exit code."""
+
+    # Realtime mode: 'critical' nodes (on the plant -> controller -> attacker -> plant path)
+    # run under SCHED_FIFO at the experiment's rt_priority; 'background' ones (the recorder)
+    # at BACKGROUND_NICE, so they use what the critical path leaves of the CPU.
+    realtime_role = 'critical'
+    BACKGROUND_NICE = 10
 
     def __init__(self, node_name: str, argv: Sequence[str]) -> None:
         super().__init__(node_name, allow_undeclared_parameters=True,
@@ -80,6 +157,29 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         self._ready_timer: Any = None
         self._ready_sent = False
         self._waiting_logged = 0
+        self._sched_logged = False
+
+    # -- scheduling -----------------------------------------------------------------------
+    def tune_process(self) -> None:
+        """Before stepping: freeze what start-up allocated out of the garbage collector's
+        way (shorter collections), and in realtime mode set the scheduling of every thread."""
+        gc.collect()
+        gc.freeze()
+        if self.exp.mode != 'realtime':
+            return
+        first = not self._sched_logged
+        self._sched_logged = True
+        if self.realtime_role == 'background':
+            set_background(self.BACKGROUND_NICE)
+            if first:
+                self.get_logger().info(f'realtime: background, nice {self.BACKGROUND_NICE}')
+        elif self.exp.rt_priority > 0:
+            why = set_realtime_priority(self.exp.rt_priority)
+            if why and first:
+                self.get_logger().warning(f'realtime: {why}; running with normal scheduling')
+            elif first:
+                self.get_logger().info(f'realtime: SCHED_FIFO priority {self.exp.rt_priority} '
+                                       f'on {len(process_threads())} threads')
 
     # -- experiment ---------------------------------------------------------------------
     def _runtime(self, name: str, default: Any) -> Any:
@@ -138,6 +238,7 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         if self.peers_ready():
             self._ready_timer.cancel()
             self.on_ready()
+            self.tune_process()  # again: discovery and on_ready have started more threads
 
     def peers_ready(self) -> bool:
         """Whether the node may start (the plant also waits for the other nodes)."""
@@ -199,6 +300,7 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
             return 1
         executor = EventsExecutor()
         executor.add_node(node)
+        node.tune_process()
         # spin_once in a loop, not spin_until_future_complete: this EventsExecutor never
         # returns from the latter on SIGINT/SIGTERM (measured), and the loop lets Python's
         # signal handling run between events.

@@ -1,9 +1,11 @@
 """``ismc_controller``: reference model + adaptive integral sliding-mode controller.
 
-Answers each ``/joint_states`` sample k with ``/reference`` k, ``/effort_cmd`` k and
-``/ismc/state`` k, computed by :class:`~cartpend_ros.core.runtime.ControllerRuntime` (the
-compiled step of the offline loop). Without an attacker, remap ``effort_cmd:=effort``.
-A non-finite command is never published: the node reports it and exits 1.
+Answers each ``/joint_states`` sample k with ``/effort_cmd`` k and ``/ismc/state`` k, and
+publishes ``/reference`` k+1 right after (the reference model depends on time only; step 0's
+goes out just before ``/effort_cmd`` 0), all computed by
+:class:`~cartpend_ros.core.runtime.ControllerRuntime` (the compiled step of the offline loop).
+Without an attacker, remap ``effort_cmd:=effort``. A non-finite command is never published:
+the node reports it and exits 1.
 """
 
 from __future__ import annotations
@@ -72,14 +74,24 @@ class ControllerNode(GraphNode):
         if not math.isfinite(tau_cmd):
             self.finish(1, f'non-finite control at step {k} (t = {t:.9g} s): not published')
             return
-        r = self.ctrl.ref.r.tolist()
-        self.ref_pub.publish(self.ref_layout.encode(t_ns, r[0:2], r[2:4], (T, 0.0)))
+        if k == 0:
+            self.publish_reference(0, T)
         self.cmd_pub.publish(self.cmd_layout.encode(t_ns, (), (), (tau_cmd,)))
         o = out.tolist()
         self.state_pub.publish(self.state_layout.encode(
             t_ns, [o[4], *self.ctrl.w_hat.tolist(), o[6], o[7], o[1], o[2], o[3]]))
         self.ctrl.advance_reference(T)
         self.k = k + 1
+        if self.k < self.n_steps:
+            # r_(k+1) and T(t_(k+1)) depend on time only: /reference k+1 goes out now, while
+            # the plant integrates, so that /effort_cmd is the controller's only publication
+            # on the loop's critical path (/joint_states k+1 -> /effort k+1).
+            self.publish_reference(self.k, self.ctrl.ref.input(self.k * self.dt_ns / 1e9))
+
+    def publish_reference(self, k: int, T: float) -> None:
+        """/reference k: the reference model's state r_k (held now) and T(t_k)."""
+        r = self.ctrl.ref.r.tolist()
+        self.ref_pub.publish(self.ref_layout.encode(k * self.dt_ns, r[0:2], r[2:4], (T, 0.0)))
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -24,7 +24,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Int64, String
 
 from cartpend_ros.core.runtime import PlantSim
-from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, STATUS_QOS, GraphNode, run_node
+from cartpend_ros.nodes.common import (
+    DATA_QOS,
+    LATCHED_QOS,
+    STATUS_QOS,
+    CpuLatencyRequest,
+    GraphNode,
+    run_node,
+)
 from cartpend_ros.nodes.messages import (
     CART,
     JOINTS,
@@ -79,6 +86,7 @@ class PlantNode(GraphNode):
         self.expect_publisher(self.effort_sub)
         self.steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.started = False
+        self.cpu_latency: CpuLatencyRequest | None = None
         self.last_publish = time.monotonic()
         # realtime bookkeeping
         self.late = 0
@@ -116,6 +124,12 @@ class PlantNode(GraphNode):
             return
         self.publish_step()
         if self.realtime:
+            if self.exp.rt_cpu_latency >= 0:
+                self.cpu_latency = CpuLatencyRequest(self.exp.rt_cpu_latency)
+                if self.cpu_latency.error:
+                    self.get_logger().warning(
+                        f'realtime: no CPU latency request ({self.cpu_latency.error}); '
+                        'idle CPUs may wake up late')
             self.timer = self.create_timer(self.exp.dt, self.on_tick, clock=self.steady)
         else:
             self.watchdog = self.create_timer(0.1, self.on_watchdog, clock=self.steady)
@@ -224,24 +238,36 @@ class PlantNode(GraphNode):
                 self.safe = True
             hold = self.applied
             tau = 0.0 if (self.safe and self.exp.plant.safe_action == 'zero') else hold
-        self.publish_status()  # status of step k: its latency, counters, safe action
+        # The status of step k (its latency, counters, safe action) goes out after the state
+        # of step k+1: the critical path first.
+        k, latency = self.k, self.latency
         self.pending = None
         self.latency = math.nan
         self.integrate(tau)
         if self.k >= self.n_steps:
             self.timer.cancel()
+            self.publish_status(step=k, latency=latency)
             self.publish_status(done=True)
             self.get_logger().info(f'done: {self.n_steps} steps, {self.late} late, '
                                    f'{self.missing} missing')
             return
         self.publish_step()
+        self.publish_status(step=k, latency=latency)
+
+    def close(self) -> None:
+        if self.cpu_latency is not None:
+            self.cpu_latency.close()
 
     # -- status ---------------------------------------------------------------------------
-    def publish_status(self, *, done: bool = False, error: bool = False) -> None:
-        """[step, n_steps, done, late, missing, safe_action, latency (s), error]."""
-        k = min(self.k, max(self.n_steps - 1, 0)) if not done else self.n_steps
-        values = (float(self.k), float(self.n_steps), float(done), float(self.late),
-                  float(self.missing), float(self.safe), self.latency, float(error))
+    def publish_status(self, *, done: bool = False, error: bool = False,
+                       step: int | None = None, latency: float | None = None) -> None:
+        """[step, n_steps, done, late, missing, safe_action, latency (s), error], of the
+        current step or of ``step`` (realtime: with that step's ``latency``)."""
+        cur = self.k if step is None else step
+        k = min(cur, max(self.n_steps - 1, 0)) if not done else self.n_steps
+        lat = self.latency if latency is None else latency
+        values = (float(cur), float(self.n_steps), float(done), float(self.late),
+                  float(self.missing), float(self.safe), lat, float(error))
         self.status_pub.publish(self.status_layout.encode(k * self.dt_ns, values))
 
 

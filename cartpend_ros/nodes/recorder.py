@@ -65,6 +65,8 @@ def package_version() -> str:
 class RecorderNode(GraphNode):
     """Recorder node (see module docstring)."""
 
+    realtime_role = 'background'
+
     def __init__(self, argv: Sequence[str]) -> None:
         super().__init__('recorder', argv)
         from rosbags.rosbag2 import StoragePlugin, Writer
