@@ -17,8 +17,8 @@ d. :func:`simulate_batch` of N = 1, 10, 100, 1000 paper experiments with random 
    second and per CPU second; each case in its own process for its peak RSS.
 
 Prints a Markdown table, writes JSON (``bench/results_core.json``), and exits non-zero if a
-measurement could not be made (the figure is then ``null``, never made up). The profile of the
-batch kernel and the prototypes of suggested speed-ups are in ``bench/profile_core.py``.
+measurement could not be made (the figure is then ``null``, never made up). The profile of a
+step, piece by piece, is ``bench/profile_core.py``.
 """
 
 from __future__ import annotations
@@ -416,10 +416,14 @@ def main(argv: list[str] | None = None) -> int:
         for b in batch:
             key = f'batch_N{b["N"]}_{"lambda" if b["with_lambda"] else "nolambda"}_vs_simulate'
             res['ratios'][key] = b['sim_s_per_wall_s'] / sim_rtf
-    big = [b for b in batch if b['N'] == 1000 and b['with_lambda']]
+    big = {b['with_lambda']: b for b in batch if b['N'] == 1000}
     res['targets'] = {
         'simulate_rtf_ge_100': None if w is None else w['with_lambda']['rtf'] >= TARGET_RTF,
-        'batch_N1000_ge_5000': big[0]['sim_s_per_wall_s'] >= TARGET_BATCH if big else None}
+        # the Monte-Carlo case: recording the state, not lambda_min (which is then skipped)
+        'batch_N1000_ge_5000': (big[False]['sim_s_per_wall_s'] >= TARGET_BATCH
+                                if False in big else None),
+        'batch_N1000_with_lambda_ge_5000': (big[True]['sim_s_per_wall_s'] >= TARGET_BATCH
+                                            if True in big else None)}
     if not args.no_profile:
         import profile_core
 

@@ -25,6 +25,7 @@ from cartpend_ros.core.ismc import (
     O_U,
     O_Z,
     controller_step,
+    lambda_min_newton,
     lambda_min_sym,
     m_view,
     n_view,
@@ -394,6 +395,60 @@ def test_lambda_min_sym_rank_one_like_M() -> None:
         assert got == pytest.approx(np.linalg.eigvalsh(M)[0], abs=1e-12 * np.linalg.norm(M))
 
 
+@pytest.mark.parametrize('n', range(1, 10))
+def test_lambda_min_newton_matches_eigvalsh_from_any_lower_bound(n: int) -> None:
+    rng = np.random.default_rng(100 + n)
+    work = np.empty(2 * n * n + n)
+    for _ in range(20):
+        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+        lam = 10.0 ** rng.uniform(-6, 1, size=n)
+        M = (Q * lam) @ Q.T
+        M = np.ascontiguousarray(0.5 * (M + M.T)).ravel()
+        want = np.linalg.eigvalsh(M.reshape(n, n))[0]
+        # from 0, from just below, and from a 'bound' that is not one (rounding): Newton
+        # falls back to a start at 0
+        for lower in (0.0, 0.999 * want, 1.5 * want):
+            got = lambda_min_newton(M, n, lower, work)
+            assert got == pytest.approx(want, rel=1e-12, abs=1e-15 * np.abs(M).max())
+    # singular: the Jacobi fallback
+    assert lambda_min_newton(np.zeros(n * n), n, 0.0, work) == 0.0
+
+
+def _lambda_along_run(exp: Experiment, t_end: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """(lambda_min the controller reports, eigvalsh of its M, max ||M||) along a run."""
+    ctrl = pack_controller(exp)
+    pc = model.plant_coefficients(exp.robot)
+    rp = signals.pack_reference(exp.reference)
+    x, r = np.array(exp.e0, dtype=float), np.zeros(4)
+    cs, sc, co = ctrl.cs0.copy(), np.empty(scratch_size(ctrl.n)), np.empty(N_OUT)
+    K = np.empty(20)
+    dt = exp.dt_ns / 1e9
+    got, want, norm = [], [], 0.0
+    for k in range(exp.n_steps(t_end)):
+        t = k * exp.dt_ns / 1e9
+        e = x - r
+        T = signals.reference_input(rp, t)
+        controller_step(k, e, ctrl.cp, ctrl.act.kind, ctrl.act.centers, ctrl.act.width, cs, sc,
+                        co, True)
+        M = m_view(cs, ctrl.n)
+        got.append(co[O_LMIN])
+        want.append(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
+        norm = max(norm, float(np.linalg.norm(M)))
+        model.rk4_step(model.LINEAR, pc, x, T + co[O_U], 0.0, 0.0, dt, 1, K)
+        model.rk4_step(model.LINEAR, pc, r, T, 0.0, 0.0, dt, 1, K)
+    return np.array(got), np.array(want), norm
+
+
+@pytest.mark.parametrize('discretization', ['trapezoid', 'euler'])
+def test_warm_started_lambda_min_is_the_eigenvalue_at_every_step(discretization: str) -> None:
+    """The controller's lambda_min(M_k), Newton from the previous value shrunk by the most (17)
+    can shrink M in a step, equals numpy's eigvalsh of M_k to rounding at every step."""
+    exp = with_ctrl(PAPER, discretization=discretization)
+    got, want, norm = _lambda_along_run(exp, 3.0)
+    assert got[0] == 0.0
+    assert np.max(np.abs(got - want)) <= 1e-14 * norm
+
+
 def test_lambda_min_bound_along_paper_run() -> None:
     """lambda_min(M) <= ||B||^2 / chi (model.md section 4): Theorem 1's condition cannot hold."""
     res = simulate(PAPER, 20.0, record=['lambda_min_M'])
@@ -419,7 +474,7 @@ def _identity_residual(exp: Experiment, t_end: float) -> dict[float, float]:
     x, r = np.array(exp.e0, dtype=float), np.zeros(4)
     cs, sc, co = ctrl.cs0.copy(), np.empty(scratch_size(ctrl.n)), np.empty(N_OUT)
     ast, apsi, ao = att.as0.copy(), np.empty(att.act.n), np.empty(2)
-    s = [np.empty(4) for _ in range(5)]
+    s = [np.empty(20)]  # RK4 scratch
     W = np.array(exp.fdi_attacker.attack.W)
     dt = exp.dt_ns / 1e9
     per_s = round(1.0 / dt)

@@ -180,6 +180,30 @@ def test_batch_equals_simulate_bit_for_bit() -> None:
         assert not np.array_equal(effort[i], effort[0]), i
 
 
+def test_lanes_of_a_batch_equal_the_experiments_run_alone() -> None:
+    """More experiments of one group than a thread steps together (loop.LANES): full tiles, a
+    partial one, per-lane gains, weights, initial errors, attack types and activations, a lane
+    that diverges mid-tile; every lane equals its experiment run alone, bit for bit."""
+    from cartpend_ros.core.loop import LANES
+
+    rng = np.random.default_rng(5)
+    exps = []
+    for i in range(2 * LANES + 6):
+        e = ctrl(SHORT, c1=float(rng.uniform(5, 20)), c2=float(rng.uniform(0.5, 2.0)),
+                 eta=float(rng.uniform(0.5, 3.0)),
+                 Phi=tuple(float(v) for v in rng.uniform(5, 40, 4)))
+        e = attack(e, W=tuple(float(v) for v in rng.uniform(-1, 1, 4)),
+                   type=('nn', 'bias', 'sine', 'nn')[i % 4], magnitude=0.3, frequency=3.0,
+                   psi='logistic' if i % 5 == 0 else 'tanh')
+        exps.append(e.replace(e0=tuple(float(v) for v in rng.uniform(-0.5, 0.5, 4))))
+    exps[LANES + 3] = ctrl(exps[LANES + 3], C=(1e6, 1e6, 1e6, 1e6))  # diverges
+    batch = simulate_batch(exps, 1.0)
+    assert batch[LANES + 3].failed
+    assert sum(r.failed for r in batch) == 1
+    for exp, got in zip(exps, batch, strict=True):
+        assert_same(got, simulate(exp, 1.0))
+
+
 def test_batch_record_subset_and_without_lambda() -> None:
     exps = _mixed()[:5]
     rec = ['t', 'x', 'theta', 'effort']

@@ -154,7 +154,7 @@ def test_rk4_matches_solve_ivp_on_the_linear_plant() -> None:
     tau, w = 3.0, (0.4, -0.2)
     x0 = np.array([0.5, 0.7, 0.3, -0.1])
     x = x0.copy()
-    s = [np.empty(4) for _ in range(5)]
+    s = [np.empty(20)]  # RK4 scratch
     dt = 1e-3
     for _ in range(1000):
         rk4_step(LINEAR, c, x, tau, w[0], w[1], dt, 1, *s)
@@ -168,7 +168,7 @@ def test_rk4_nonlinear_matches_solve_ivp() -> None:
     c = plant_coefficients(RobotParams())
     x0 = np.array([0.0, 1.0, 0.5, -0.5])
     x = x0.copy()
-    s = [np.empty(4) for _ in range(5)]
+    s = [np.empty(20)]  # RK4 scratch
     for _ in range(1000):
         rk4_step(NONLINEAR, c, x, 2.0, 0.1, 0.1, 1e-3, 1, *s)
     sol = solve_ivp(lambda t, y: rhs('nonlinear', c, y, 2.0, (0.1, 0.1)), (0.0, 1.0), x0,
@@ -178,7 +178,7 @@ def test_rk4_nonlinear_matches_solve_ivp() -> None:
 
 def test_rk4_substeps_are_steps_of_dt_over_substeps() -> None:
     c = plant_coefficients(RobotParams())
-    s = [np.empty(4) for _ in range(5)]
+    s = [np.empty(20)]  # RK4 scratch
     a = np.array([0.5, 0.7, 0.3, -0.1])
     b = a.copy()
     rk4_step(NONLINEAR, c, a, 1.0, 0.0, 0.0, 0.01, 4, *s)

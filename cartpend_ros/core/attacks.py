@@ -87,8 +87,21 @@ def attack_step(k: int, e: F64, tau_cmd: float, noise_k: float, ap: F64, kind: i
     """Compute sigma_k for step ``k``; ``out`` (2,) receives [sigma (N), active (0/1)].
 
     ``e`` is e_k (4,), ``tau_cmd`` the intercepted command, ``noise_k`` the k-th draw of the
-    attack's noise stream, ``ast`` the attacker state (updated in place), ``psi`` scratch (n,).
+    attack's noise stream, ``ast`` the attacker state (updated in place), ``psi`` scratch (n,)
+    that receives Psi(e_k) when the nn attack is active.
     """
+    typ = int(ap[Q_TYPE])
+    if typ == A_NN and int(ap[Q_KSTART]) <= k < int(ap[Q_KSTOP]):
+        psi_eval(kind, centers, width, e, psi)
+    attack_from_psi(k, tau_cmd, noise_k, ap, ast, psi, out)
+
+
+@njit(cache=True)
+def attack_from_psi(k: int, tau_cmd: float, noise_k: float, ap: F64, ast: F64, psi: F64,
+                    out: F64) -> None:
+    """:func:`attack_step` given ``psi`` = Psi(e_k) of the attacker's activation (read only by
+    the nn attack). The batch loop passes the controller's Psi(e_k) when both activations are
+    the same: the same compiled function of the same e_k, so the same bits."""
     typ = int(ap[Q_TYPE])
     active = int(ap[Q_KSTART]) <= k < int(ap[Q_KSTOP]) and typ != A_NONE
     sigma = 0.0
@@ -97,7 +110,6 @@ def attack_step(k: int, e: F64, tau_cmd: float, noise_k: float, ap: F64, kind: i
         t_rel = (k - int(ap[Q_KSTART])) * ap[Q_DT]
         if typ == A_NN:
             n = int(ap[Q_N])
-            psi_eval(kind, centers, width, e, psi)
             s = 0.0
             for i in range(n):
                 s += psi[i] * ap[Q_W + i]

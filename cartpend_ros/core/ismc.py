@@ -47,11 +47,12 @@ P_L, P_C, P_A, P_B, P_ABC = 0, 4, 8, 24, 28
 
 # Controller state vector (cs) layout; the n-dependent blocks follow at S_TAIL.
 S_EPREV, S_EF, S_E0, S_TAUF, S_I = 0, 4, 8, 12, 13
-S_DR, S_UPREV, S_GPREV, S_K = 17, 18, 19, 20
-S_TAIL = 21
+S_DR, S_UPREV, S_GPREV, S_K, S_LAM = 17, 18, 19, 20, 21
+S_TAIL = 22
 
 # Output vector layout.
 O_U, O_TAU1, O_TAU2, O_TAU3, O_S, O_Z, O_DR, O_LMIN = range(8)
+SC_PSI = 0  # first scratch row of controller_lanes: Psi(e_k) of the step, (n, nb)
 N_OUT = 8
 
 
@@ -115,15 +116,6 @@ def pack_controller(exp: Experiment) -> ControllerSetup:
 
 
 @njit(cache=True)
-def _sw(z: float, beta: float) -> float:
-    """sign(z) with sign(0) = 0, or sat(z / beta) inside a boundary layer beta > 0."""
-    if beta > 0.0:
-        s = z / beta
-        return 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
-    return 1.0 if z > 0.0 else (-1.0 if z < 0.0 else 0.0)
-
-
-@njit(cache=True)
 def lambda_min_sym(M: F64, n: int, work: F64) -> float:
     """Smallest eigenvalue of the symmetric n x n matrix ``M`` (flat, row-major).
 
@@ -173,62 +165,105 @@ def lambda_min_sym(M: F64, n: int, work: F64) -> float:
 
 
 @njit(cache=True)
-def _solve(Amat: F64, b: F64, n: int) -> None:
-    """Solve Amat x = b in place (x into b) by Gaussian elimination with partial pivoting."""
-    for col in range(n):
-        piv = col
-        big = abs(Amat[col * n + col])
-        for r in range(col + 1, n):
-            v = abs(Amat[r * n + col])
-            if v > big:
-                big = v
-                piv = r
-        if piv != col:
-            for j in range(n):
-                tmp = Amat[col * n + j]
-                Amat[col * n + j] = Amat[piv * n + j]
-                Amat[piv * n + j] = tmp
-            tmp = b[col]
-            b[col] = b[piv]
-            b[piv] = tmp
-        d = Amat[col * n + col]
-        for r in range(col + 1, n):
-            f = Amat[r * n + col] / d
-            if f != 0.0:
-                for j in range(col, n):
-                    Amat[r * n + j] -= f * Amat[col * n + j]
-                b[r] -= f * b[col]
-    for r in range(n - 1, -1, -1):
-        s = b[r]
-        for j in range(r + 1, n):
-            s -= Amat[r * n + j] * b[j]
-        b[r] = s / Amat[r * n + r]
+def _shifted_inverse_trace(M: F64, n: int, lam: float, work: F64) -> float:
+    """tr((M - lam I)^-1) from an LDL^T factorization of M - lam I (its lower triangle) in
+    ``work`` (n^2 + n); -1 when M - lam I is not positive definite."""
+    for i in range(n):
+        for j in range(i + 1):
+            work[i * n + j] = M[i * n + j]
+        work[i * n + i] -= lam
+    # LDL^T in place: unit lower L below the diagonal, D on it
+    for j in range(n):
+        d = work[j * n + j]
+        for k in range(j):
+            d -= work[j * n + k] * work[j * n + k] * work[k * n + k]
+        if not d > 0.0:
+            return -1.0
+        work[j * n + j] = d
+        for i in range(j + 1, n):
+            s = work[i * n + j]
+            for k in range(j):
+                s -= work[i * n + k] * work[j * n + k] * work[k * n + k]
+            work[i * n + j] = s / d
+    # tr(A^-1) = sum_j sum_i (L^-1)_ij^2 / d_i, one column of L^-1 at a time
+    col = n * n
+    tr = 0.0
+    for j in range(n):
+        for i in range(j + 1, n):
+            s = -work[i * n + j]
+            for k in range(j + 1, i):
+                s -= work[i * n + k] * work[col + k]
+            work[col + i] = s
+        tr += 1.0 / work[j * n + j]
+        for i in range(j + 1, n):
+            tr += work[col + i] * work[col + i] / work[i * n + i]
+    return tr
 
 
 @njit(cache=True)
-def controller_step(k: int, e: F64, cp: F64, kind: int, centers: F64, width: float,
-                    cs: F64, scratch: F64, out: F64, with_lambda: bool) -> None:
-    """Advance the controller to step ``k`` given the error e_k (4,), and compute u_k.
+def lambda_min_newton(M: F64, n: int, lower: float, work: F64) -> float:
+    """Smallest eigenvalue of the symmetric positive semi-definite M (flat, row-major), by
+    Newton's method on det(M - lam I) from a lower bound ``lower`` <= lambda_min(M).
+
+    From below, lam <- lam + 1 / tr((M - lam I)^-1) increases monotonically to lambda_min
+    (every step is shorter than the distance to it), quadratically once close. The controller
+    passes the previous step's value times the factor by which (17) can at most shrink M in
+    one step, a guaranteed lower bound a few parts in 10^4 below, so two or three steps
+    suffice. If M - lower I is not positive definite (rounding), Newton starts at 0; if M
+    itself is not (singular M, the first steps), cyclic Jacobi (:func:`lambda_min_sym`) on
+    ``work`` (n^2 + n, at least 2 n^2) answers.
+    """
+    lam = lower if lower > 0.0 else 0.0
+    tr = _shifted_inverse_trace(M, n, lam, work)
+    if tr < 0.0 and lam > 0.0:
+        lam = 0.0
+        tr = _shifted_inverse_trace(M, n, lam, work)
+    if tr < 0.0:
+        return lambda_min_sym(M, n, work)
+    for _ in range(100):
+        nxt = lam + 1.0 / tr
+        if nxt - lam <= 1e-15 * nxt:
+            return nxt
+        t2 = _shifted_inverse_trace(M, n, nxt, work)
+        if t2 < 0.0:  # rounding put nxt at or past lambda_min: as close as it gets
+            return nxt
+        lam, tr = nxt, t2
+    return lam
+
+
+@njit(cache=True)
+def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, CS: F64,
+                     SC: F64, OUT: F64, LW: F64, with_lambda: bool) -> None:
+    """Advance ``nb`` controllers (lanes) to step ``k`` at once and compute their u_k.
+
+    The one implementation of the controller: :func:`controller_step` is this with one lane.
+    Every array has the lanes on its last axis, so each equation below is a loop over the lanes
+    that the compiler turns into vector instructions (the experiments of a batch step in
+    lockstep); each lane's arithmetic is the same whatever the number of lanes, so a lane of
+    a batch is bit for bit the experiment run alone.
 
     Parameters
     ----------
     k : step index; k = 0 initializes (e(t0) = e_0, all filters and M, N zero).
-    e : tracking error e_k = [x - x_d, theta - theta_d, x_dot - x_dot_d, theta_dot - theta_dot_d].
-    cp : packed parameters (:func:`pack_controller`).
-    kind, centers, width : the controller's activation Psi.
-    cs : state vector (:func:`state_size`), updated in place.
-    scratch : work array of at least 4 n + 3 n^2 + 8 floats.
-    out : (8,) outputs [u, tau_1, tau_2, tau_3, S, z, delta_r_hat, lambda_min(M)] (N, except S,
-        z in the units of L e and lambda_min in those of M).
-    with_lambda : compute lambda_min(M_k) (else out[7] is left NaN).
+    E : (4, nb) tracking errors e_k = [x - x_d, theta - theta_d, x_dot - x_dot_d,
+        theta_dot - theta_dot_d].
+    CP : (P_PHI + n, nb) packed parameters (:func:`pack_controller`), one column per lane; the
+        variant flags (state feedback, compensation, adaptive switching, discretization) and
+        n must be the same in every lane.
+    kind, CENT, WIDTH : the activation Psi: its kind, (nb, n, 4) centres and (nb,) widths.
+    CS : (state_size(n), nb) states, updated in place.
+    SC : (lane_scratch_rows(n), nb) scratch.
+    OUT : (N_OUT, nb) outputs [u, tau_1, tau_2, tau_3, S, z, delta_r_hat, lambda_min(M)] (N,
+        except S, z in the units of L e and lambda_min in those of M).
+    LW : (3 n^2,) scratch for lambda_min.
+    with_lambda : compute lambda_min(M_k) (else OUT[7] is left NaN).
     """
-    n = int(cp[P_N])
-    dt = cp[P_DT]
-    xi = cp[P_XI]
-    chi = cp[P_CHI]
-    eta = cp[P_ETA]
-    LB = cp[P_LB]
-    euler = cp[P_EULER] != 0.0
+    nb = E.shape[1]
+    n = int(CP[P_N, 0])
+    euler = CP[P_EULER, 0] != 0.0
+    sf = CP[P_SF, 0] != 0.0
+    comp = CP[P_COMP, 0] != 0.0
+    adapt = CP[P_ADAPT, 0] != 0.0
     # n-dependent blocks of the state
     o_psi_prev = S_TAIL
     o_psif = o_psi_prev + n
@@ -238,161 +273,284 @@ def controller_step(k: int, e: F64, cp: F64, kind: int, centers: F64, width: flo
     o_FN = o_W + n
     o_M = o_FN + n
     o_FM = o_M + n * n
-    # scratch blocks
-    psi = scratch[0:n]
-    FN = scratch[n:2 * n]
-    rhs = scratch[2 * n:3 * n]
-    v = scratch[3 * n:3 * n + 4]
-    FM = scratch[3 * n + 4:3 * n + 4 + n * n]
-    Amat = scratch[3 * n + 4 + n * n:3 * n + 4 + 2 * n * n]
-    work = scratch[3 * n + 4 + 2 * n * n:3 * n + 4 + 3 * n * n]
+    # scratch rows
+    c_psi = SC_PSI
+    c_FN = n
+    c_rhs = 2 * n
+    c_v = 3 * n
+    c_FM = 3 * n + 4
+    c_A = 3 * n + 4 + n * n
+    c_btv = 3 * n + 4 + 2 * n * n
+    c_S = c_btv + 1
 
-    psi_eval(kind, centers, width, e, psi)
+    for b in range(nb):
+        psi_eval(kind, CENT[b], WIDTH[b], E[:, b], SC[c_psi:c_psi + n, b])
 
     if k == 0:
         for i in range(4):
-            cs[S_E0 + i] = e[i]
-            cs[S_EF + i] = 0.0
-            cs[S_I + i] = 0.0
-        cs[S_TAUF] = 0.0
+            for b in range(nb):
+                CS[S_E0 + i, b] = E[i, b]
+                CS[S_EF + i, b] = 0.0
+                CS[S_I + i, b] = 0.0
+        for b in range(nb):
+            CS[S_TAUF, b] = 0.0
         for i in range(n):
-            cs[o_psif + i] = 0.0
-            cs[o_N + i] = 0.0
-            cs[o_FN + i] = 0.0
+            for b in range(nb):
+                CS[o_psif + i, b] = 0.0
+                CS[o_N + i, b] = 0.0
+                CS[o_FN + i, b] = 0.0
         for i in range(n * n):
-            cs[o_M + i] = 0.0
-            cs[o_FM + i] = 0.0
+            for b in range(nb):
+                CS[o_M + i, b] = 0.0
+                CS[o_FM + i, b] = 0.0
     else:
         # --- filters (12)-(14) and the integral of (26) ---
         if euler:
-            g = dt / xi
             for i in range(4):
-                cs[S_EF + i] += g * (cs[S_EPREV + i] - cs[S_EF + i])
+                for b in range(nb):
+                    g = CP[P_DT, b] / CP[P_XI, b]
+                    CS[S_EF + i, b] += g * (CS[S_EPREV + i, b] - CS[S_EF + i, b])
             for i in range(n):
-                cs[o_psif + i] += g * (cs[o_psi_prev + i] - cs[o_psif + i])
-            cs[S_TAUF] += g * (cs[S_UPREV] - cs[S_TAUF])
+                for b in range(nb):
+                    g = CP[P_DT, b] / CP[P_XI, b]
+                    CS[o_psif + i, b] += g * (CS[o_psi_prev + i, b] - CS[o_psif + i, b])
+            for b in range(nb):
+                g = CP[P_DT, b] / CP[P_XI, b]
+                CS[S_TAUF, b] += g * (CS[S_UPREV, b] - CS[S_TAUF, b])
             for i in range(4):
-                s = 0.0
+                for b in range(nb):
+                    SC[c_S, b] = 0.0
                 for j in range(4):
-                    s += cp[P_ABC + 4 * i + j] * cs[S_EPREV + j]
-                cs[S_I + i] += dt * s
+                    for b in range(nb):
+                        SC[c_S, b] += CP[P_ABC + 4 * i + j, b] * CS[S_EPREV + j, b]
+                for b in range(nb):
+                    CS[S_I + i, b] += CP[P_DT, b] * SC[c_S, b]
         else:
-            ta = cp[P_TA]
-            tb = cp[P_TB]
             for i in range(4):
-                cs[S_EF + i] = ta * cs[S_EF + i] + tb * (cs[S_EPREV + i] + e[i])
+                for b in range(nb):
+                    CS[S_EF + i, b] = (CP[P_TA, b] * CS[S_EF + i, b]
+                                       + CP[P_TB, b] * (CS[S_EPREV + i, b] + E[i, b]))
             for i in range(n):
-                cs[o_psif + i] = ta * cs[o_psif + i] + tb * (cs[o_psi_prev + i] + psi[i])
-            rho = cp[P_RHO]
-            cs[S_TAUF] = rho * cs[S_TAUF] + (1.0 - rho) * cs[S_UPREV]
+                for b in range(nb):
+                    CS[o_psif + i, b] = (CP[P_TA, b] * CS[o_psif + i, b]
+                                         + CP[P_TB, b] * (CS[o_psi_prev + i, b]
+                                                          + SC[c_psi + i, b]))
+            for b in range(nb):
+                rho = CP[P_RHO, b]
+                CS[S_TAUF, b] = rho * CS[S_TAUF, b] + (1.0 - rho) * CS[S_UPREV, b]
             for i in range(4):
-                s = 0.0
+                for b in range(nb):
+                    SC[c_S, b] = 0.0
                 for j in range(4):
-                    s += cp[P_ABC + 4 * i + j] * (cs[S_EPREV + j] + e[j])
-                cs[S_I + i] += 0.5 * dt * s
+                    for b in range(nb):
+                        SC[c_S, b] += CP[P_ABC + 4 * i + j, b] * (CS[S_EPREV + j, b] + E[j, b])
+                for b in range(nb):
+                    CS[S_I + i, b] += 0.5 * CP[P_DT, b] * SC[c_S, b]
         # --- auxiliaries (17)-(18) ---
         # F^M = Y_f^T Y_f = |B|^2 psi_f psi_f^T, F^N = Y_f^T v = psi_f (B^T v),
         # v = (e - e_f)/xi - A e_f - B tau_f.
-        btv = 0.0
+        for b in range(nb):
+            SC[c_btv, b] = 0.0
         for i in range(4):
-            s = 0.0
+            for b in range(nb):
+                SC[c_S, b] = 0.0
             for j in range(4):
-                s += cp[P_A + 4 * i + j] * cs[S_EF + j]
-            v[i] = (e[i] - cs[S_EF + i]) / xi - s - cp[P_B + i] * cs[S_TAUF]
-            btv += cp[P_B + i] * v[i]
-        btb = cp[P_BTB]
+                for b in range(nb):
+                    SC[c_S, b] += CP[P_A + 4 * i + j, b] * CS[S_EF + j, b]
+            for b in range(nb):
+                vi = ((E[i, b] - CS[S_EF + i, b]) / CP[P_XI, b] - SC[c_S, b]
+                      - CP[P_B + i, b] * CS[S_TAUF, b])
+                SC[c_v + i, b] = vi
+                SC[c_btv, b] += CP[P_B + i, b] * vi
         for i in range(n):
-            FN[i] = cs[o_psif + i] * btv
+            for b in range(nb):
+                SC[c_FN + i, b] = CS[o_psif + i, b] * SC[c_btv, b]
             for j in range(n):
-                FM[i * n + j] = btb * cs[o_psif + i] * cs[o_psif + j]
+                for b in range(nb):
+                    SC[c_FM + i * n + j, b] = (CP[P_BTB, b] * CS[o_psif + i, b]
+                                               * CS[o_psif + j, b])
         if euler:
             for i in range(n * n):
-                cs[o_M + i] += dt * (-chi * cs[o_M + i] + cs[o_FM + i])
+                for b in range(nb):
+                    CS[o_M + i, b] += CP[P_DT, b] * (-CP[P_CHI, b] * CS[o_M + i, b]
+                                                     + CS[o_FM + i, b])
             for i in range(n):
-                cs[o_N + i] += dt * (-chi * cs[o_N + i] + cs[o_FN + i])
+                for b in range(nb):
+                    CS[o_N + i, b] += CP[P_DT, b] * (-CP[P_CHI, b] * CS[o_N + i, b]
+                                                     + CS[o_FN + i, b])
         else:
-            a0 = 1.0 - 0.5 * chi * dt
-            a1 = 1.0 / (1.0 + 0.5 * chi * dt)
             for i in range(n * n):
-                cs[o_M + i] = (a0 * cs[o_M + i] + 0.5 * dt * (cs[o_FM + i] + FM[i])) * a1
+                for b in range(nb):
+                    hc = 0.5 * CP[P_CHI, b] * CP[P_DT, b]
+                    CS[o_M + i, b] = ((1.0 - hc) * CS[o_M + i, b] + 0.5 * CP[P_DT, b]
+                                      * (CS[o_FM + i, b] + SC[c_FM + i, b])) * (1.0 / (1.0 + hc))
             for i in range(n):
-                cs[o_N + i] = (a0 * cs[o_N + i] + 0.5 * dt * (cs[o_FN + i] + FN[i])) * a1
+                for b in range(nb):
+                    hc = 0.5 * CP[P_CHI, b] * CP[P_DT, b]
+                    CS[o_N + i, b] = ((1.0 - hc) * CS[o_N + i, b] + 0.5 * CP[P_DT, b]
+                                      * (CS[o_FN + i, b] + SC[c_FN + i, b])) * (1.0 / (1.0 + hc))
         for i in range(n * n):
-            cs[o_FM + i] = FM[i]
+            for b in range(nb):
+                CS[o_FM + i, b] = SC[c_FM + i, b]
         for i in range(n):
-            cs[o_FN + i] = FN[i]
+            for b in range(nb):
+                CS[o_FN + i, b] = SC[c_FN + i, b]
 
     # --- sliding surface (26) ---
-    S = 0.0
+    for b in range(nb):
+        SC[c_S, b] = 0.0
     for i in range(4):
-        S += cp[P_L + i] * (e[i] - cs[S_E0 + i] - cs[S_I + i])
-    z = LB * S
+        for b in range(nb):
+            SC[c_S, b] += CP[P_L + i, b] * (E[i, b] - CS[S_E0 + i, b] - CS[S_I + i, b])
 
     if k > 0:
         # --- adaptive law (24) / (43), trapezoid: (I + dt/2 eta Phi M) W = W_prev + dt/2 (...)
         if euler:
             for i in range(n):
-                cs[o_W + i] += dt * cs[o_fw + i]
-            cs[S_DR] += dt * cs[S_GPREV]
+                for b in range(nb):
+                    CS[o_W + i, b] += CP[P_DT, b] * CS[o_fw + i, b]
+            for b in range(nb):
+                CS[S_DR, b] += CP[P_DT, b] * CS[S_GPREV, b]
         else:
             for i in range(n):
-                phi = cp[P_PHI + i]
-                rhs[i] = cs[o_W + i] + 0.5 * dt * (cs[o_fw + i] + eta * phi * cs[o_N + i]
-                                                   + phi * LB * psi[i] * S)
+                for b in range(nb):
+                    hd = 0.5 * CP[P_DT, b]
+                    phi = CP[P_PHI + i, b]
+                    SC[c_rhs + i, b] = CS[o_W + i, b] + hd * (
+                        CS[o_fw + i, b] + CP[P_ETA, b] * phi * CS[o_N + i, b]
+                        + phi * CP[P_LB, b] * SC[c_psi + i, b] * SC[c_S, b])
                 for j in range(n):
-                    Amat[i * n + j] = 0.5 * dt * eta * phi * cs[o_M + i * n + j]
-                Amat[i * n + i] += 1.0
-            if eta != 0.0:
-                _solve(Amat, rhs, n)
+                    for b in range(nb):
+                        SC[c_A + i * n + j, b] = (0.5 * CP[P_DT, b] * CP[P_ETA, b]
+                                                  * CP[P_PHI + i, b] * CS[o_M + i * n + j, b])
+                for b in range(nb):
+                    SC[c_A + i * n + i, b] += 1.0
+            # Gaussian elimination without pivoting: A = I + dt/2 eta Phi M is Phi times the
+            # positive definite Phi^-1 + dt/2 eta M, for which it is stable (and with eta = 0,
+            # A = I and W = rhs exactly).
+            for col in range(n):
+                for r in range(col + 1, n):
+                    for b in range(nb):
+                        f = SC[c_A + r * n + col, b] / SC[c_A + col * n + col, b]
+                        for j in range(col, n):
+                            SC[c_A + r * n + j, b] -= f * SC[c_A + col * n + j, b]
+                        SC[c_rhs + r, b] -= f * SC[c_rhs + col, b]
+            for r in range(n - 1, -1, -1):
+                for j in range(r + 1, n):
+                    for b in range(nb):
+                        SC[c_rhs + r, b] -= SC[c_A + r * n + j, b] * SC[c_rhs + j, b]
+                for b in range(nb):
+                    SC[c_rhs + r, b] = SC[c_rhs + r, b] / SC[c_A + r * n + r, b]
             for i in range(n):
-                cs[o_W + i] = rhs[i]
-            r = cp[P_R]
-            cs[S_DR] = ((cs[S_DR] + 0.5 * dt * (cs[S_GPREV] + r * abs(z)))
-                        / (1.0 + 0.5 * dt * r * cp[P_ALPHA]))
+                for b in range(nb):
+                    CS[o_W + i, b] = SC[c_rhs + i, b]
+            for b in range(nb):
+                hd = 0.5 * CP[P_DT, b]
+                z = CP[P_LB, b] * SC[c_S, b]
+                CS[S_DR, b] = ((CS[S_DR, b] + hd * (CS[S_GPREV, b] + CP[P_R, b] * abs(z)))
+                               / (1.0 + hd * CP[P_R, b] * CP[P_ALPHA, b]))
 
     # right sides at step k, kept for the next trapezoid step
     for i in range(n):
-        mw = 0.0
+        for b in range(nb):
+            SC[c_rhs + i, b] = 0.0
         for j in range(n):
-            mw += cs[o_M + i * n + j] * cs[o_W + j]
-        phi = cp[P_PHI + i]
-        cs[o_fw + i] = -phi * (eta * (mw - cs[o_N + i]) - LB * psi[i] * S)
-    cs[S_GPREV] = cp[P_R] * (abs(z) - cp[P_ALPHA] * cs[S_DR])
+            for b in range(nb):
+                SC[c_rhs + i, b] += CS[o_M + i * n + j, b] * CS[o_W + j, b]
+        for b in range(nb):
+            phi = CP[P_PHI + i, b]
+            CS[o_fw + i, b] = -phi * (CP[P_ETA, b] * (SC[c_rhs + i, b] - CS[o_N + i, b])
+                                      - CP[P_LB, b] * SC[c_psi + i, b] * SC[c_S, b])
+    for b in range(nb):
+        z = CP[P_LB, b] * SC[c_S, b]
+        CS[S_GPREV, b] = CP[P_R, b] * (abs(z) - CP[P_ALPHA, b] * CS[S_DR, b])
 
     # --- control (25), (29), (30) / (36) ---
-    tau1 = 0.0
+    for b in range(nb):
+        OUT[O_TAU1, b] = 0.0
+        OUT[O_TAU2, b] = 0.0
+        OUT[O_TAU3, b] = 0.0
     for i in range(4):
-        tau1 += cp[P_C + i] * e[i]
-    tau2 = 0.0
-    tau3 = 0.0
-    if cp[P_SF] == 0.0:
-        if cp[P_COMP] != 0.0:
+        for b in range(nb):
+            OUT[O_TAU1, b] += CP[P_C + i, b] * E[i, b]
+    if not sf:
+        if comp:
             for i in range(n):
-                tau2 -= psi[i] * cs[o_W + i]
-        gain = cs[S_DR] if cp[P_ADAPT] != 0.0 else cp[P_C2]
-        tau3 = -cp[P_C1] * z - gain * _sw(z, cp[P_BETA])
-    u = tau1 + tau2 + tau3
-
+                for b in range(nb):
+                    OUT[O_TAU2, b] -= SC[c_psi + i, b] * CS[o_W + i, b]
+        for b in range(nb):
+            z = CP[P_LB, b] * SC[c_S, b]
+            gain = CS[S_DR, b] if adapt else CP[P_C2, b]
+            beta = CP[P_BETA, b]
+            if beta > 0.0:
+                q = z / beta
+                sw = 1.0 if q > 1.0 else (-1.0 if q < -1.0 else q)
+            else:
+                sw = 1.0 if z > 0.0 else (-1.0 if z < 0.0 else 0.0)
+            OUT[O_TAU3, b] = -CP[P_C1, b] * z - gain * sw
+    for b in range(nb):
+        u = OUT[O_TAU1, b] + OUT[O_TAU2, b] + OUT[O_TAU3, b]
+        OUT[O_U, b] = u
+        OUT[O_S, b] = SC[c_S, b]
+        OUT[O_Z, b] = CP[P_LB, b] * SC[c_S, b]
+        OUT[O_DR, b] = CS[S_DR, b]
+        CS[S_UPREV, b] = u
+        CS[S_K, b] = k
     for i in range(4):
-        cs[S_EPREV + i] = e[i]
+        for b in range(nb):
+            CS[S_EPREV + i, b] = E[i, b]
     for i in range(n):
-        cs[o_psi_prev + i] = psi[i]
-    cs[S_UPREV] = u
-    cs[S_K] = k
+        for b in range(nb):
+            CS[o_psi_prev + i, b] = SC[c_psi + i, b]
+    nn = n * n
+    for b in range(nb):
+        if with_lambda and k > 0:
+            # (17) shrinks M by at most this factor per step: a lower bound for Newton
+            hc = 0.5 * CP[P_CHI, b] * CP[P_DT, b]
+            g = (1.0 - 2.0 * hc) if euler else (1.0 - hc) / (1.0 + hc)
+            for i in range(nn):
+                LW[i] = CS[o_M + i, b]
+            lam = lambda_min_newton(LW[:nn], n, g * (1.0 - 1e-9) * CS[S_LAM, b], LW[nn:])
+            CS[S_LAM, b] = lam
+            OUT[O_LMIN, b] = lam
+        elif with_lambda:
+            CS[S_LAM, b] = 0.0
+            OUT[O_LMIN, b] = 0.0  # M_0 = 0
+        else:
+            OUT[O_LMIN, b] = np.nan
 
-    out[O_U] = u
-    out[O_TAU1] = tau1
-    out[O_TAU2] = tau2
-    out[O_TAU3] = tau3
-    out[O_S] = S
-    out[O_Z] = z
-    out[O_DR] = cs[S_DR]
-    out[O_LMIN] = lambda_min_sym(cs[o_M:o_M + n * n], n, work) if with_lambda else np.nan
+
+@njit(cache=True)
+def controller_step(k: int, e: F64, cp: F64, kind: int, centers: F64, width: float,
+                    cs: F64, scratch: F64, out: F64, with_lambda: bool) -> None:
+    """Advance the controller to step ``k`` given the error e_k (4,), and compute u_k:
+    :func:`controller_lanes` with one lane.
+
+    ``cp`` packed parameters (:func:`pack_controller`), ``kind, centers, width`` the
+    activation, ``cs`` the state (:func:`state_size`, updated in place), ``scratch`` at least
+    :func:`scratch_size` floats, ``out`` (8,) the outputs of :func:`controller_lanes`.
+    """
+    n = int(cp[P_N])
+    ns = cs.shape[0]
+    nsc = lane_scratch_rows(n)
+    cent = centers.reshape((1, centers.shape[0], centers.shape[1]))
+    width1 = np.full(1, width)
+    controller_lanes(k, e.reshape((4, 1)), cp.reshape((cp.shape[0], 1)), kind, cent, width1,
+                     cs.reshape((ns, 1)), scratch[:nsc].reshape((nsc, 1)),
+                     out.reshape((out.shape[0], 1)), scratch[nsc:nsc + 3 * n * n],
+                     with_lambda)
 
 
+@njit(cache=True)
+def lane_scratch_rows(n: int) -> int:
+    """Rows of the scratch ``SC`` of :func:`controller_lanes` (one column per lane)."""
+    return 3 * n + 4 + 2 * n * n + 2
+
+
+@njit(cache=True)
 def scratch_size(n: int) -> int:
-    """Length of the scratch array :func:`controller_step` needs."""
-    return 3 * n + 4 + 3 * n * n
+    """Length of the scratch array :func:`controller_step` needs (one lane and lambda_min)."""
+    return lane_scratch_rows(n) + 3 * n * n
 
 
 def w_hat_view(cs: F64, n: int) -> F64:

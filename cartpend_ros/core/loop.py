@@ -1,11 +1,15 @@
 """The sampled-data closed loop of model.md section 6, offline and in batches.
 
-One compiled kernel, :func:`_run_one`, runs one experiment step by step with the same step
-functions the ROS 2 nodes call (:func:`~cartpend_ros.core.ismc.controller_step`,
-:func:`~cartpend_ros.core.attacks.attack_step`, :func:`~cartpend_ros.core.model.rk4_step`,
-:func:`~cartpend_ros.core.signals.reference_input`). :func:`simulate_batch` stacks experiments of
-the same shape along a leading batch axis and runs them in parallel (``prange``); each result is
-bit-for-bit the result of :func:`simulate`, which is :func:`simulate_batch` of one.
+One compiled kernel, :func:`_run_lanes`, runs experiments step by step with the same step
+functions the ROS 2 nodes call (:func:`~cartpend_ros.core.ismc.controller_lanes` behind the
+nodes' ``controller_step``, :func:`~cartpend_ros.core.attacks.attack_step`,
+:func:`~cartpend_ros.core.model.rk4_lanes` behind ``rk4_step``,
+:func:`~cartpend_ros.core.signals.reference_input`). :func:`simulate_batch` groups experiments
+of the same shape and variant, and each thread (``prange``) steps ``LANES`` of them side by
+side: the controller and the integrator are written with the experiments on the last axis, so
+one pass over an equation serves them all in vector instructions. A lane's arithmetic does not
+depend on its neighbours, so each result is bit for bit the result of :func:`simulate`, which
+is :func:`simulate_batch` of one (one lane).
 
 Per step k (t_k = k dt_ns / 1e9, from the integer step):
 
@@ -25,7 +29,14 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import NDArray
 
-from cartpend_ros.core.attacks import A_NOISE, ATTACK_CODES, Q_N, attack_step, pack_attack
+from cartpend_ros.core.attacks import (
+    A_NOISE,
+    ATTACK_CODES,
+    Q_N,
+    attack_from_psi,
+    attack_step,
+    pack_attack,
+)
 from cartpend_ros.core.columns import table_columns
 from cartpend_ros.core.ismc import (
     N_OUT,
@@ -36,13 +47,19 @@ from cartpend_ros.core.ismc import (
     O_TAU2,
     O_TAU3,
     O_U,
+    P_ADAPT,
+    P_COMP,
+    P_EULER,
     P_FF,
     P_N,
+    P_SF,
     S_TAIL,
-    controller_step,
+    SC_PSI,
+    controller_lanes,
+    lane_scratch_rows,
     pack_controller,
 )
-from cartpend_ros.core.model import LINEAR, MODEL_CODES, plant_coefficients, rk4_step
+from cartpend_ros.core.model import LINEAR, MODEL_CODES, plant_coefficients, rk4_lanes
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.signals import (
     DIST_NOISE,
@@ -77,98 +94,131 @@ class SimResult:
         return len(next(iter(self.columns.values()))) if self.columns else 0
 
 
-@njit(cache=True)
-def _run_one(n_steps: int, dt_ns: int, model: int, pc: F64, substeps: int, dp: F64,
-             nc: F64, rp: F64, x0: F64, cp: F64, ckind: int, ccent: F64, cwidth: float,
-             cs: F64, ap: F64, akind: int, acent: F64, awidth: float, ast: F64,
-             noise_att: F64, noise_dist: F64, with_lambda: bool, sel: NDArray[np.int64],
-             out: F64) -> int:
-    """Run one experiment; write the selected columns ``sel`` of each row into ``out``.
+LANES = 32  # experiments a thread steps together (controller_lanes vectorizes across them)
 
-    Returns -1, or the first step whose state or force is not finite (rows from there on NaN).
+
+@njit(cache=True)
+def _run_lanes(n_steps: int, dt_ns: int, model: int, PC: F64, substeps: int, DP: F64,
+               NC: F64, RP: F64, X0: F64, CP: F64, ckind: int, CCENT: F64, CWIDTH: F64,
+               CS: F64, AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64,
+               NA: F64, ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool,
+               sel: NDArray[np.int64], OUT: F64, FAILED: NDArray[np.int64]) -> None:
+    """Run the experiments (lanes) b = 0 ... nb-1 side by side, step by step; write the
+    selected columns ``sel`` of each row into OUT[b] (n_steps, len(sel)).
+
+    Per-experiment arrays have the experiment on their first axis, except ``CP`` and ``CS``
+    (lanes last, as :func:`~cartpend_ros.core.ismc.controller_lanes` wants them). FAILED[b]
+    receives -1, or the first step whose state or force is not finite (rows from there on
+    NaN; the lane stops, the others go on).
     """
-    n = int(cp[P_N])
+    nb = X0.shape[0]
+    n = int(CP[P_N, 0])
     ncol = 13 + n + 7
     row = np.empty(ncol)
-    x = x0.copy()
-    r = np.zeros(4)
+    X = np.ascontiguousarray(X0.T)  # (4, nb): lanes last, as rk4_lanes wants them
+    R = np.zeros((4, nb))
+    PCT = np.ascontiguousarray(PC.T)
+    NCT = np.ascontiguousarray(NC.T)
+    E = np.empty((4, nb))
     e = np.empty(4)
-    k1 = np.empty(4)
-    k2 = np.empty(4)
-    k3 = np.empty(4)
-    k4 = np.empty(4)
-    tmp = np.empty(4)
-    scratch = np.empty(3 * n + 4 + 3 * n * n)
-    cout = np.empty(N_OUT)
+    K = np.empty((20, nb))
+    TAU = np.zeros(nb)
+    WD = np.zeros(nb)
+    TT = np.zeros(nb)
+    ZERO = np.zeros(nb)
+    SC = np.empty((lane_scratch_rows(n), nb))
+    LW = np.empty(3 * n * n)
+    COUT = np.empty((N_OUT, nb))
     aout = np.empty(2)
-    apsi = np.empty(max(int(ap[Q_N]), 1))
+    apsi = np.empty(max(int(AP[0, Q_N]), 1))
     dt = dt_ns / 1e9
-    ff = cp[P_FF] != 0.0
-    na = noise_att.shape[0]
-    nd = noise_dist.shape[0]
-    failed = -1
+    na = NA.shape[1]
+    nd = ND.shape[1]
+    o = S_TAIL + 4 * n  # the W_hat block of the controller state
+    for b in range(nb):
+        FAILED[b] = -1
     for k in range(n_steps):
         t = (k * dt_ns) / 1e9
         for i in range(4):
-            e[i] = x[i] - r[i]
-        T = reference_input(rp, t)
-        controller_step(k, e, cp, ckind, ccent, cwidth, cs, scratch, cout, with_lambda)
-        tau_cmd = (T + cout[O_U]) if ff else cout[O_U]
-        attack_step(k, e, tau_cmd, noise_att[k] if k < na else 0.0, ap, akind, acent, awidth,
-                    ast, apsi, aout)
-        tau = tau_cmd + aout[0]
-        wd = disturbance(dp, t, e[0], noise_dist[k] if k < nd else 0.0)
-        row[0] = t
-        for i in range(4):
-            row[1 + i] = x[i]
-            row[5 + i] = r[i]
-        row[9] = tau_cmd
-        row[10] = tau
-        row[11] = aout[0]
-        row[12] = cout[O_S]
-        o = S_TAIL + 4 * n  # the W_hat block of the controller state
-        for i in range(n):
-            row[13 + i] = cs[o + i]
-        b = 13 + n
-        row[b] = T
-        row[b + 1] = aout[1]
-        row[b + 2] = cout[O_DR]
-        row[b + 3] = cout[O_LMIN]
-        row[b + 4] = cout[O_TAU1]
-        row[b + 5] = cout[O_TAU2]
-        row[b + 6] = cout[O_TAU3]
-        if not np.isfinite(tau) or not np.isfinite(cout[O_S]):
-            failed = k
-            break
-        for j in range(sel.shape[0]):
-            out[k, j] = row[sel[j]]
-        rk4_step(model, pc, x, tau, wd, wd, dt, substeps, k1, k2, k3, k4, tmp)
-        rk4_step(LINEAR, nc, r, T, 0.0, 0.0, dt, 1, k1, k2, k3, k4, tmp)
-        finite = True
-        for i in range(4):
-            if not np.isfinite(x[i]):
-                finite = False
-        if not finite:
-            failed = k + 1
-            break
-    if failed >= 0:
-        for k in range(failed, n_steps):
+            for b in range(nb):
+                E[i, b] = X[i, b] - R[i, b]
+        controller_lanes(k, E, CP, ckind, CCENT, CWIDTH, CS, SC, COUT, LW, with_lambda)
+        for b in range(nb):
+            if FAILED[b] >= 0:
+                continue
+            for i in range(4):
+                e[i] = E[i, b]
+            T = reference_input(RP[b], t)
+            u = COUT[O_U, b]
+            tau_cmd = (T + u) if CP[P_FF, b] != 0.0 else u
+            noise = NA[b, k] if k < na else 0.0
+            if SAMEPSI[b]:
+                for i in range(apsi.shape[0]):
+                    apsi[i] = SC[SC_PSI + i, b]
+                attack_from_psi(k, tau_cmd, noise, AP[b], AST[b], apsi, aout)
+            else:
+                attack_step(k, e, tau_cmd, noise, AP[b], akind[b], ACENT[b], AWIDTH[b], AST[b],
+                            apsi, aout)
+            tau = tau_cmd + aout[0]
+            wd = disturbance(DP[b], t, e[0], ND[b, k] if k < nd else 0.0)
+            row[0] = t
+            for i in range(4):
+                row[1 + i] = X[i, b]
+                row[5 + i] = R[i, b]
+            row[9] = tau_cmd
+            row[10] = tau
+            row[11] = aout[0]
+            row[12] = COUT[O_S, b]
+            for i in range(n):
+                row[13 + i] = CS[o + i, b]
+            c = 13 + n
+            row[c] = T
+            row[c + 1] = aout[1]
+            row[c + 2] = COUT[O_DR, b]
+            row[c + 3] = COUT[O_LMIN, b]
+            row[c + 4] = COUT[O_TAU1, b]
+            row[c + 5] = COUT[O_TAU2, b]
+            row[c + 6] = COUT[O_TAU3, b]
+            if not np.isfinite(tau) or not np.isfinite(COUT[O_S, b]):
+                FAILED[b] = k
+                continue
             for j in range(sel.shape[0]):
-                out[k, j] = np.nan
-    return failed
+                OUT[b, k, j] = row[sel[j]]
+            TAU[b] = tau
+            WD[b] = wd
+            TT[b] = T
+        # plant and reference model over [t_k, t_k + dt], every lane at once (a failed lane
+        # goes on with its last values; nothing of it is recorded any more)
+        rk4_lanes(model, PCT, X, TAU, WD, WD, dt, substeps, K)
+        rk4_lanes(LINEAR, NCT, R, TT, ZERO, ZERO, dt, 1, K)
+        for b in range(nb):
+            if FAILED[b] < 0:
+                for i in range(4):
+                    if not np.isfinite(X[i, b]):
+                        FAILED[b] = k + 1
+    for b in range(nb):
+        if FAILED[b] >= 0:
+            for k in range(FAILED[b], n_steps):
+                for j in range(sel.shape[0]):
+                    OUT[b, k, j] = np.nan
 
 
 @njit(cache=True, parallel=True)
 def _run_many(n_steps: int, dt_ns: int, model: int, PC: F64, substeps: int, DP: F64, NC: F64,
               RP: F64, X0: F64, CP: F64, ckind: int, CCENT: F64, cwidth: F64, CS: F64,
               AP: F64, akind: NDArray[np.int64], ACENT: F64, awidth: F64, AST: F64,
-              NA: F64, ND: F64, with_lambda: bool, sel: NDArray[np.int64], OUT: F64,
-              FAILED: NDArray[np.int64]) -> None:
-    for b in prange(PC.shape[0]):
-        FAILED[b] = _run_one(n_steps, dt_ns, model, PC[b], substeps, DP[b], NC[b], RP[b],
-                             X0[b], CP[b], ckind, CCENT[b], cwidth[b], CS[b], AP[b], akind[b],
-                             ACENT[b], awidth[b], AST[b], NA[b], ND[b], with_lambda, sel,
-                             OUT[b])
+              NA: F64, ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool,
+              sel: NDArray[np.int64], OUT: F64, FAILED: NDArray[np.int64], lanes: int) -> None:
+    n_exp = PC.shape[0]
+    n_tiles = (n_exp + lanes - 1) // lanes
+    for tile in prange(n_tiles):
+        b0 = tile * lanes
+        b1 = min(b0 + lanes, n_exp)
+        _run_lanes(n_steps, dt_ns, model, PC[b0:b1], substeps, DP[b0:b1], NC[b0:b1],
+                   RP[b0:b1], X0[b0:b1], np.ascontiguousarray(CP[b0:b1].T), ckind,
+                   CCENT[b0:b1], cwidth[b0:b1], np.ascontiguousarray(CS[b0:b1].T), AP[b0:b1],
+                   akind[b0:b1], ACENT[b0:b1], awidth[b0:b1], AST[b0:b1], NA[b0:b1],
+                   ND[b0:b1], SAMEPSI[b0:b1], with_lambda, sel, OUT[b0:b1], FAILED[b0:b1])
 
 
 class _Prepared:
@@ -187,12 +237,18 @@ class _Prepared:
         self.cp, self.cact, self.cs = ctrl.cp, ctrl.act, ctrl.cs0.copy()
         self.ap, self.aact, self.ast = att.ap, att.act, att.as0.copy()
         self.n = ctrl.n
+        # the attacker's Psi is the controller's: the loop passes it on instead of evaluating
+        # the same function of the same e_k twice
+        self.same_psi = (self.aact.kind == self.cact.kind and self.aact.width == self.cact.width
+                         and np.array_equal(self.aact.centers, self.cact.centers))
         a_noise = ATTACK_CODES[exp.fdi_attacker.attack.type] == A_NOISE
         d_noise = self.dp[0] == DIST_NOISE
         self.na = noise_sequence(exp.seed, STREAM_ATTACK, n_steps) if a_noise else np.zeros(0)
         self.nd = (noise_sequence(exp.seed, STREAM_DISTURBANCE, n_steps) if d_noise
                    else np.zeros(0))
+        flags = tuple(float(self.cp[i]) for i in (P_EULER, P_SF, P_COMP, P_ADAPT))
         self.key = (MODEL_CODES[plant.model], plant.substeps, exp.dt_ns, self.n, self.cact.kind,
+                    flags,
                     self.cp.shape, self.ap.shape, self.ast.shape, self.aact.centers.shape,
                     self.cact.centers.shape, self.rp.shape, self.na.shape, self.nd.shape)
 
@@ -256,7 +312,8 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
                   np.array([p.aact.kind for _, p in members], dtype=np.int64),
                   np.ascontiguousarray(np.stack([p.aact.centers for _, p in members])),
                   np.array([p.aact.width for _, p in members]), stack('ast'), stack('na'),
-                  stack('nd'), lam, sel, out, failed)
+                  stack('nd'), np.array([p.same_psi for _, p in members]), lam, sel, out,
+                  failed, LANES)
         for b, (i, prep) in enumerate(members):
             cols = {name: out[b, :, j] for j, name in enumerate(names)}
             f = int(failed[b])

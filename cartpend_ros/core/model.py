@@ -105,69 +105,108 @@ def plant_coefficients(p: RobotParams, delta_cm: float = 0.0, delta_cM: float = 
     return c
 
 
-@njit(cache=True, fastmath=False)
-def deriv(model: int, c: F64, x: F64, tau: float, w1: float, w2: float, out: F64) -> None:
-    """Right-hand side dx/dt of the plant, written into ``out`` (4,).
+@njit(cache=True)
+def deriv_lanes(model: int, C: F64, X: F64, TAU: F64, W1: F64, W2: F64, OUT: F64) -> None:
+    """Right-hand side dx/dt of the plant for ``nb`` lanes at once, written into OUT (4, nb).
 
-    ``model`` is :data:`LINEAR` (2) or :data:`NONLINEAR` (1); ``tau`` the force on the cart (N);
-    (w1, w2) the disturbance vector omega of (2). The linear model applies it as in (2),
-    q_ddot = (E tau - V q_dot - G q - omega)/D; the nonlinear model applies the generalized
-    forces omega_g = M0 omega / D that correspond to it (model.md section 1).
+    ``model`` is :data:`LINEAR` (2) or :data:`NONLINEAR` (1); C (28, nb) the coefficients of
+    :func:`plant_coefficients`, one column per lane; X (4, nb) the states; TAU (nb,) the force
+    on the cart (N); (W1, W2) (nb,) the disturbance vector omega of (2). The linear model
+    applies it as in (2), q_ddot = (E tau - V q_dot - G q - omega)/D; the nonlinear model
+    applies the generalized forces omega_g = M0 omega / D that correspond to it (model.md
+    section 1). Each lane's arithmetic does not depend on the number of lanes.
     """
-    out[0] = x[2]
-    out[1] = x[3]
+    nb = X.shape[1]
+    for b in range(nb):
+        OUT[0, b] = X[2, b]
+        OUT[1, b] = X[3, b]
     if model == LINEAR:
-        invD = c[20]
         for i in range(2):
             r = 2 + i
-            out[r] = (c[4 * r] * x[0] + c[4 * r + 1] * x[1] + c[4 * r + 2] * x[2]
-                      + c[4 * r + 3] * x[3] + c[16 + r] * tau - (w1 if i == 0 else w2) * invD)
+            for b in range(nb):
+                w = W1[b] if i == 0 else W2[b]
+                OUT[r, b] = (C[4 * r, b] * X[0, b] + C[4 * r + 1, b] * X[1, b]
+                             + C[4 * r + 2, b] * X[2, b] + C[4 * r + 3, b] * X[3, b]
+                             + C[16 + r, b] * TAU[b] - w * C[20, b])
     else:
-        m_c = c[21]
-        M_p = c[22]
-        c_m = c[23]
-        c_M = c[24]
-        l = c[25]
-        J0 = c[26]
-        g = c[27]
-        invD = c[20]
-        J = J0 + M_p * l * l
-        # omega_g = M0 omega / D, M0 the mass matrix at rest.
-        wg1 = ((m_c + M_p) * w1 + M_p * l * w2) * invD
-        wg2 = (M_p * l * w1 + J * w2) * invD
-        s = np.sin(x[1])
-        co = np.cos(x[1])
-        m11 = m_c + M_p
-        m12 = M_p * l * co
-        m22 = J
-        r1 = tau - wg1 - c_m * x[2] + M_p * l * x[3] * x[3] * s
-        r2 = -wg2 - c_M * x[3] - M_p * g * l * s
-        det = m11 * m22 - m12 * m12
-        out[2] = (m22 * r1 - m12 * r2) / det
-        out[3] = (m11 * r2 - m12 * r1) / det
+        for b in range(nb):
+            m_c = C[21, b]
+            M_p = C[22, b]
+            c_m = C[23, b]
+            c_M = C[24, b]
+            l = C[25, b]
+            J0 = C[26, b]
+            g = C[27, b]
+            invD = C[20, b]
+            w1 = W1[b]
+            w2 = W2[b]
+            J = J0 + M_p * l * l
+            # omega_g = M0 omega / D, M0 the mass matrix at rest.
+            wg1 = ((m_c + M_p) * w1 + M_p * l * w2) * invD
+            wg2 = (M_p * l * w1 + J * w2) * invD
+            th = X[1, b]
+            s = np.sin(th)
+            co = np.cos(th)
+            m11 = m_c + M_p
+            m12 = M_p * l * co
+            m22 = J
+            r1 = TAU[b] - wg1 - c_m * X[2, b] + M_p * l * X[3, b] * X[3, b] * s
+            r2 = -wg2 - c_M * X[3, b] - M_p * g * l * s
+            det = m11 * m22 - m12 * m12
+            OUT[2, b] = (m22 * r1 - m12 * r2) / det
+            OUT[3, b] = (m11 * r2 - m12 * r1) / det
+
+
+@njit(cache=True)
+def rk4_lanes(model: int, C: F64, X: F64, TAU: F64, W1: F64, W2: F64, dt: float,
+              substeps: int, K: F64) -> None:
+    """Advance the states X (4, nb) in place over ``dt`` with classic RK4, input and
+    disturbance held (zero-order hold of model.md section 6 step 5), every lane at once.
+
+    C, TAU, W1, W2 as in :func:`deriv_lanes`; K (20, nb) scratch. The one implementation of
+    the integrator: :func:`rk4_step` is this with one lane.
+    """
+    nb = X.shape[1]
+    h = dt / substeps
+    k1 = K[0:4]
+    k2 = K[4:8]
+    k3 = K[8:12]
+    k4 = K[12:16]
+    tmp = K[16:20]
+    for _ in range(substeps):
+        deriv_lanes(model, C, X, TAU, W1, W2, k1)
+        for i in range(4):
+            for b in range(nb):
+                tmp[i, b] = X[i, b] + 0.5 * h * k1[i, b]
+        deriv_lanes(model, C, tmp, TAU, W1, W2, k2)
+        for i in range(4):
+            for b in range(nb):
+                tmp[i, b] = X[i, b] + 0.5 * h * k2[i, b]
+        deriv_lanes(model, C, tmp, TAU, W1, W2, k3)
+        for i in range(4):
+            for b in range(nb):
+                tmp[i, b] = X[i, b] + h * k3[i, b]
+        deriv_lanes(model, C, tmp, TAU, W1, W2, k4)
+        for i in range(4):
+            for b in range(nb):
+                X[i, b] = X[i, b] + (h / 6.0) * (k1[i, b] + 2.0 * k2[i, b] + 2.0 * k3[i, b]
+                                                 + k4[i, b])
+
+
+@njit(cache=True)
+def deriv(model: int, c: F64, x: F64, tau: float, w1: float, w2: float, out: F64) -> None:
+    """dx/dt of one plant into ``out`` (4,): :func:`deriv_lanes` with one lane."""
+    deriv_lanes(model, c.reshape((c.shape[0], 1)), x.reshape((4, 1)), np.full(1, tau),
+                np.full(1, w1), np.full(1, w2), out.reshape((4, 1)))
 
 
 @njit(cache=True)
 def rk4_step(model: int, c: F64, x: F64, tau: float, w1: float, w2: float, dt: float,
-             substeps: int, k1: F64, k2: F64, k3: F64, k4: F64, tmp: F64) -> None:
-    """Advance ``x`` (4,) in place over ``dt`` with classic RK4, input and disturbance held.
-
-    Zero-order hold of model.md section 6 step 5; ``k1`` ... ``tmp`` are (4,) scratch arrays.
-    """
-    h = dt / substeps
-    for _ in range(substeps):
-        deriv(model, c, x, tau, w1, w2, k1)
-        for i in range(4):
-            tmp[i] = x[i] + 0.5 * h * k1[i]
-        deriv(model, c, tmp, tau, w1, w2, k2)
-        for i in range(4):
-            tmp[i] = x[i] + 0.5 * h * k2[i]
-        deriv(model, c, tmp, tau, w1, w2, k3)
-        for i in range(4):
-            tmp[i] = x[i] + h * k3[i]
-        deriv(model, c, tmp, tau, w1, w2, k4)
-        for i in range(4):
-            x[i] = x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+             substeps: int, K: F64) -> None:
+    """Advance one plant's ``x`` (4,) in place over ``dt``: :func:`rk4_lanes` with one lane;
+    ``K`` is (20,) scratch."""
+    rk4_lanes(model, c.reshape((c.shape[0], 1)), x.reshape((4, 1)), np.full(1, tau),
+              np.full(1, w1), np.full(1, w2), dt, substeps, K.reshape((20, 1)))
 
 
 def rhs(model: str, c: F64, x: F64, tau: float, omega: tuple[float, float] = (0.0, 0.0)) -> F64:

@@ -36,13 +36,6 @@ from cartpend_ros.core.signals import (
 F64 = NDArray[np.float64]
 
 
-class _Rk4:
-    """RK4 scratch arrays."""
-
-    def __init__(self) -> None:
-        self.k = [np.empty(4) for _ in range(5)]
-
-
 class ReferenceModel:
     """The reference model (5) with the nominal parameters, q_d(0) = q_d_dot(0) = 0.
 
@@ -54,7 +47,7 @@ class ReferenceModel:
         self.rp = pack_reference(exp.reference)
         self.dt = exp.dt_ns / 1e9
         self.r = np.zeros(4)
-        self._s = _Rk4()
+        self._k = np.empty(20)  # RK4 scratch
 
     def input(self, t: float) -> float:
         """T(t) in N."""
@@ -62,8 +55,7 @@ class ReferenceModel:
 
     def advance(self, T: float) -> None:
         """Advance the reference state over one period with T(t_k) held."""
-        k1, k2, k3, k4, tmp = self._s.k
-        rk4_step(LINEAR, self.nc, self.r, T, 0.0, 0.0, self.dt, 1, k1, k2, k3, k4, tmp)
+        rk4_step(LINEAR, self.nc, self.r, T, 0.0, 0.0, self.dt, 1, self._k)
 
 
 class PlantSim:
@@ -80,7 +72,7 @@ class PlantSim:
         self.ref = ReferenceModel(exp)
         self.noise = (noise_sequence(exp.seed, STREAM_DISTURBANCE, n_steps)
                       if self.dp[0] == DIST_NOISE else np.zeros(0))
-        self._s = _Rk4()
+        self._k = np.empty(20)  # RK4 scratch
 
     def disturbance(self, k: int, t: float) -> float:
         """w_d of step k (the paper's uses the plant's own copy of the reference model)."""
@@ -90,9 +82,8 @@ class PlantSim:
     def advance(self, k: int, t: float, tau: float) -> float:
         """Integrate over [t_k, t_k + dt] with tau_tilde and omega_k held; returns w_d."""
         wd = self.disturbance(k, t)
-        k1, k2, k3, k4, tmp = self._s.k
         rk4_step(self.model, self.pc, self.x, tau, wd, wd, self.dt, self.substeps,
-                 k1, k2, k3, k4, tmp)
+                 self._k)
         self.ref.advance(self.ref.input(t))
         return wd
 
