@@ -8,8 +8,9 @@ step), with 1 lane (how ``simulate`` and the nodes call it) and with ``LANES`` l
 ``simulate_batch`` steps the experiments of a thread together):
 
 - ``controller_lanes`` without lambda_min (filters, M, N, the W_hat solve, Psi);
-- lambda_min(M): the warm-started Newton the controller uses (``lambda_min_newton``) and
-  cyclic Jacobi from scratch (``lambda_min_sym``, its fallback), on the M of a paper run;
+- lambda_min(M): the warm-started Newton the controller uses (``lambda_min_lanes``, with 1
+  and ``LANES`` lanes) and cyclic Jacobi from scratch (``lambda_min_sym``, its fallback), on
+  the M of a paper run (copying M into the lanes included);
 - ``rk4_lanes`` of the linear plant (two per step: the plant and the reference model);
 - ``attack_step`` (nn, with its own Psi) and ``attack_from_psi`` (Psi passed on).
 
@@ -37,7 +38,7 @@ from cartpend_ros.core.attacks import attack_from_psi, attack_step, pack_attack 
 from cartpend_ros.core.ismc import (  # noqa: E402
     N_OUT,
     controller_lanes,
-    lambda_min_newton,
+    lambda_min_lanes,
     lambda_min_sym,
     lane_scratch_rows,
     m_view,
@@ -80,12 +81,22 @@ def _t_rk4(steps: int, C: F64, X: F64) -> float:
 
 
 @njit(cache=True)
-def _t_newton(Ms: F64, n: int, g: float, out: F64) -> None:
-    work = np.empty(2 * n * n + n)
-    lam = 0.0
+def _t_newton(Ms: F64, n: int, g: float, nb: int, out: F64) -> None:
+    """lambda_min_lanes along the run, the same M in each of nb lanes."""
+    nn = n * n
+    MS = np.empty((nn, nb))
+    W = np.empty((nn + n + 6, nb))
+    JW = np.empty(2 * nn)
+    low = np.zeros(nb)
+    lam = np.zeros(nb)
     for k in range(Ms.shape[0]):
-        lam = lambda_min_newton(Ms[k], n, g * (1.0 - 1e-9) * lam, work)
-        out[k] = lam
+        for i in range(nn):
+            for b in range(nb):
+                MS[i, b] = Ms[k, i]
+        for b in range(nb):
+            low[b] = g * (1.0 - 1e-9) * lam[b]
+        lambda_min_lanes(MS, 0, n, low, lam, W, JW)
+        out[k] = lam[0]
 
 
 @njit(cache=True)
@@ -175,8 +186,9 @@ def profile(quick: bool = False, repeats: int = 3) -> dict[str, Any]:
     lam_j = np.empty(len(Ms))
     hc = 0.5 * exp.ismc_controller.chi * exp.dt
     g = (1.0 - hc) / (1.0 + hc)
-    ns['lambda_min_newton (warm start)'] = (
-        _best(lambda: _t_newton(Ms, n, g, lam_n), repeats) / len(Ms) * 1e9)
+    for nb in (1, LANES):
+        ns[f'lambda_min_lanes (Newton, warm start), {nb} lane(s)'] = (
+            _best(lambda nb=nb: _t_newton(Ms, n, g, nb, lam_n), repeats) / len(Ms) / nb * 1e9)
     ns['lambda_min_sym (Jacobi)'] = _best(lambda: _t_jacobi(Ms, n, lam_j), repeats) / len(Ms) * 1e9
     norm = float(np.max(np.abs(Ms)))
     diff = float(np.max(np.abs(lam_n - lam_j))) / norm if norm > 0 else 0.0

@@ -91,9 +91,9 @@ def render(res: dict[str, object]) -> str:
             a, b = core.get(f'batch_N{n}_lambda'), core.get(f'batch_N{n}_nolambda')
             if a and b:
                 row(f'`simulate_batch`, N = {n:,} (simulated s per wall s)',
-                    f'{fmt(a["sim_s_per_wall_s"])} (without λ_min: '
-                    f'{fmt(b["sim_s_per_wall_s"])}); peak RSS {fmt(a["peak_rss_mb"])} MB',
-                    '`simulate` one by one', f'{fmt(r[f"batch_N{n}_lambda_vs_simulate"])}×')
+                    f'{fmt(b["sim_s_per_wall_s"])} recording x, θ (with λ_min(M) at every '
+                    f'step: {fmt(a["sim_s_per_wall_s"])}); peak RSS {fmt(b["peak_rss_mb"])} MB',
+                    '`simulate` one by one', f'{fmt(r[f"batch_N{n}_nolambda_vs_simulate"])}×')
         row('compile (first run, no cache) / cache load',
             f'{fmt(core["cold"]["compile"]["cold_overhead_s"])} s / '
             f'{fmt(core["cold"]["cache_load"]["cold_overhead_s"])} s', '', '')

@@ -350,9 +350,13 @@ def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusL
     last = [0.0]
     n = exp.n_steps()
     recorder = procs['recorder']
+    started = False
     while True:
         listener.spin(0.05)
-        shm.poll()
+        # once stepping has begun every endpoint has matched: the nodes hold all their SHM
+        # files, note them now (a node killed before the next poll would leave them behind)
+        shm.poll(force=not started and listener.step >= 0)
+        started = started or listener.step >= 0
         exited = [(p, c) for p in procs.values() if (c := p.popen.poll()) is not None]
         if exited:
             # A node's last status (done, or the watchdog's error) may still be in flight:
@@ -506,9 +510,9 @@ class ShmTracker:
         self.every_s = every_s
         self._next = time.monotonic() + 1.0
 
-    def poll(self) -> None:
+    def poll(self, force: bool = False) -> None:
         now = time.monotonic()
-        if now < self._next:
+        if now < self._next and not force:
             return
         self._next = now + self.every_s
         pids = {p.popen.pid for p in self.procs.values() if p.alive()}

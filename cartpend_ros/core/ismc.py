@@ -164,74 +164,147 @@ def lambda_min_sym(M: F64, n: int, work: F64) -> float:
     return float(m)
 
 
-@njit(cache=True)
-def _shifted_inverse_trace(M: F64, n: int, lam: float, work: F64) -> float:
-    """tr((M - lam I)^-1) from an LDL^T factorization of M - lam I (its lower triangle) in
-    ``work`` (n^2 + n); -1 when M - lam I is not positive definite."""
+@njit(cache=True, error_model='numpy')
+def _inverse_trace_lanes(MS: F64, o_M: int, n: int, LAM: F64, W: F64, TR: F64) -> None:
+    """TR[b] = tr((M_b - LAM[b] I)^-1) for every lane b, from an LDL^T factorization of the
+    lower triangle of M_b (rows o_M ... of MS, n x n row-major, lanes last) in W (n^2 + n + 1,
+    nb); TR[b] = -1 where M_b - LAM[b] I is not positive definite."""
+    nb = LAM.shape[0]
+    col = n * n
+    acc = n * n + n
+    for b in range(nb):
+        TR[b] = 0.0
     for i in range(n):
         for j in range(i + 1):
-            work[i * n + j] = M[i * n + j]
-        work[i * n + i] -= lam
-    # LDL^T in place: unit lower L below the diagonal, D on it
+            for b in range(nb):
+                W[i * n + j, b] = MS[o_M + i * n + j, b]
+        for b in range(nb):
+            W[i * n + i, b] -= LAM[b]
+    # LDL^T in place: unit lower L below the diagonal, D on it; TR < 0 marks a d <= 0
     for j in range(n):
-        d = work[j * n + j]
+        for b in range(nb):
+            W[acc, b] = W[j * n + j, b]
         for k in range(j):
-            d -= work[j * n + k] * work[j * n + k] * work[k * n + k]
-        if not d > 0.0:
-            return -1.0
-        work[j * n + j] = d
+            for b in range(nb):
+                W[acc, b] -= W[j * n + k, b] * W[j * n + k, b] * W[k * n + k, b]
+        for b in range(nb):
+            d = W[acc, b]
+            if not d > 0.0:
+                TR[b] = -1.0
+            W[j * n + j, b] = d
         for i in range(j + 1, n):
-            s = work[i * n + j]
+            for b in range(nb):
+                W[acc, b] = W[i * n + j, b]
             for k in range(j):
-                s -= work[i * n + k] * work[j * n + k] * work[k * n + k]
-            work[i * n + j] = s / d
+                for b in range(nb):
+                    W[acc, b] -= W[i * n + k, b] * W[j * n + k, b] * W[k * n + k, b]
+            for b in range(nb):
+                W[i * n + j, b] = W[acc, b] / W[j * n + j, b]
     # tr(A^-1) = sum_j sum_i (L^-1)_ij^2 / d_i, one column of L^-1 at a time
-    col = n * n
-    tr = 0.0
     for j in range(n):
         for i in range(j + 1, n):
-            s = -work[i * n + j]
+            for b in range(nb):
+                W[col + i, b] = -W[i * n + j, b]
             for k in range(j + 1, i):
-                s -= work[i * n + k] * work[col + k]
-            work[col + i] = s
-        tr += 1.0 / work[j * n + j]
+                for b in range(nb):
+                    W[col + i, b] -= W[i * n + k, b] * W[col + k, b]
+        for b in range(nb):
+            W[acc, b] = 1.0 / W[j * n + j, b]
         for i in range(j + 1, n):
-            tr += work[col + i] * work[col + i] / work[i * n + i]
-    return tr
+            for b in range(nb):
+                W[acc, b] += W[col + i, b] * W[col + i, b] / W[i * n + i, b]
+        for b in range(nb):
+            if TR[b] >= 0.0:
+                TR[b] += W[acc, b]
 
 
-@njit(cache=True)
-def lambda_min_newton(M: F64, n: int, lower: float, work: F64) -> float:
-    """Smallest eigenvalue of the symmetric positive semi-definite M (flat, row-major), by
-    Newton's method on det(M - lam I) from a lower bound ``lower`` <= lambda_min(M).
+@njit(cache=True, error_model='numpy')
+def lambda_min_lanes(MS: F64, o_M: int, n: int, LOWER: F64, OUT: F64, W: F64, JW: F64
+                     ) -> None:
+    """Smallest eigenvalue of the symmetric positive semi-definite M_b of every lane (rows
+    o_M ... of MS, lanes last) into OUT (nb,), by Newton's method on det(M - lam I) from a
+    lower bound LOWER[b] <= lambda_min(M_b).
 
     From below, lam <- lam + 1 / tr((M - lam I)^-1) increases monotonically to lambda_min
     (every step is shorter than the distance to it), quadratically once close. The controller
     passes the previous step's value times the factor by which (17) can at most shrink M in
     one step, a guaranteed lower bound a few parts in 10^4 below, so two or three steps
-    suffice. If M - lower I is not positive definite (rounding), Newton starts at 0; if M
-    itself is not (singular M, the first steps), cyclic Jacobi (:func:`lambda_min_sym`) on
-    ``work`` (n^2 + n, at least 2 n^2) answers.
+    suffice. If M - LOWER I is not positive definite (rounding), Newton starts at 0; if M
+    itself is not (singular M, the first steps), cyclic Jacobi (:func:`lambda_min_sym`) on JW
+    (2 n^2) answers. The lanes iterate together, each exactly as it would alone (a finished
+    lane is no longer updated). W: (n^2 + n + 6, nb) scratch.
     """
-    lam = lower if lower > 0.0 else 0.0
-    tr = _shifted_inverse_trace(M, n, lam, work)
-    if tr < 0.0 and lam > 0.0:
-        lam = 0.0
-        tr = _shifted_inverse_trace(M, n, lam, work)
-    if tr < 0.0:
-        return lambda_min_sym(M, n, work)
+    nb = LOWER.shape[0]
+    base = n * n + n + 1
+    LAM = W[base]
+    TR = W[base + 1]
+    NXT = W[base + 2]
+    T2 = W[base + 3]
+    ST = W[base + 4]  # 0: iterating, 1: done
+    for b in range(nb):
+        LAM[b] = LOWER[b] if LOWER[b] > 0.0 else 0.0
+    _inverse_trace_lanes(MS, o_M, n, LAM, W, TR)
+    again = False
+    for b in range(nb):
+        if TR[b] < 0.0 and LAM[b] > 0.0:
+            again = True
+    if again:
+        for b in range(nb):
+            NXT[b] = 0.0 if (TR[b] < 0.0 and LAM[b] > 0.0) else LAM[b]
+        _inverse_trace_lanes(MS, o_M, n, NXT, W, T2)
+        for b in range(nb):
+            if TR[b] < 0.0 and LAM[b] > 0.0:
+                LAM[b] = 0.0
+                TR[b] = T2[b]
+    nn = n * n
+    for b in range(nb):
+        ST[b] = 0.0
+        if TR[b] < 0.0:
+            for i in range(nn):
+                JW[i] = MS[o_M + i, b]
+            OUT[b] = lambda_min_sym(JW[:nn], n, JW[nn:])
+            ST[b] = 1.0
     for _ in range(100):
-        nxt = lam + 1.0 / tr
-        if nxt - lam <= 1e-15 * nxt:
-            return nxt
-        t2 = _shifted_inverse_trace(M, n, nxt, work)
-        if t2 < 0.0:  # rounding put nxt at or past lambda_min: as close as it gets
-            return nxt
-        lam, tr = nxt, t2
-    return lam
+        running = False
+        for b in range(nb):
+            NXT[b] = LAM[b]
+            if ST[b] == 0.0:
+                nxt = LAM[b] + 1.0 / TR[b]
+                if nxt - LAM[b] <= 1e-15 * nxt:
+                    OUT[b] = nxt
+                    ST[b] = 1.0
+                else:
+                    NXT[b] = nxt
+                    running = True
+        if not running:
+            break
+        _inverse_trace_lanes(MS, o_M, n, NXT, W, T2)
+        for b in range(nb):
+            if ST[b] == 0.0:
+                if T2[b] < 0.0:  # rounding put nxt at or past lambda_min: as close as it gets
+                    OUT[b] = NXT[b]
+                    ST[b] = 1.0
+                else:
+                    LAM[b] = NXT[b]
+                    TR[b] = T2[b]
+    for b in range(nb):
+        if ST[b] == 0.0:
+            OUT[b] = LAM[b]
 
 
 @njit(cache=True)
+def lambda_min_newton(M: F64, n: int, lower: float, work: F64) -> float:
+    """:func:`lambda_min_lanes` of one flat n x n matrix ``M``; ``work`` is unused space the
+    size of 2 n^2 (kept for the callers' layout)."""
+    nn = n * n
+    MS = M[:nn].copy().reshape((nn, 1))
+    out = np.empty(1)
+    lambda_min_lanes(MS, 0, n, np.full(1, lower), out, np.empty((nn + n + 6, 1)),
+                     np.empty(2 * nn))
+    return float(out[0])
+
+
+@njit(cache=True, error_model='numpy')
 def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, CS: F64,
                      SC: F64, OUT: F64, LW: F64, with_lambda: bool) -> None:
     """Advance ``nb`` controllers (lanes) to step ``k`` at once and compute their u_k.
@@ -255,7 +328,7 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
     SC : (lane_scratch_rows(n), nb) scratch.
     OUT : (N_OUT, nb) outputs [u, tau_1, tau_2, tau_3, S, z, delta_r_hat, lambda_min(M)] (N,
         except S, z in the units of L e and lambda_min in those of M).
-    LW : (3 n^2,) scratch for lambda_min.
+    LW : (3 n^2,) scratch for lambda_min (its Jacobi fallback).
     with_lambda : compute lambda_min(M_k) (else OUT[7] is left NaN).
     """
     nb = E.shape[1]
@@ -502,21 +575,22 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
     for i in range(n):
         for b in range(nb):
             CS[o_psi_prev + i, b] = SC[c_psi + i, b]
-    nn = n * n
-    for b in range(nb):
-        if with_lambda and k > 0:
-            # (17) shrinks M by at most this factor per step: a lower bound for Newton
+    if with_lambda and k > 0:
+        # (17) shrinks M by at most this factor per step: a lower bound for Newton
+        c_low = c_S + 1
+        for b in range(nb):
             hc = 0.5 * CP[P_CHI, b] * CP[P_DT, b]
             g = (1.0 - 2.0 * hc) if euler else (1.0 - hc) / (1.0 + hc)
-            for i in range(nn):
-                LW[i] = CS[o_M + i, b]
-            lam = lambda_min_newton(LW[:nn], n, g * (1.0 - 1e-9) * CS[S_LAM, b], LW[nn:])
-            CS[S_LAM, b] = lam
-            OUT[O_LMIN, b] = lam
-        elif with_lambda:
+            SC[c_low, b] = g * (1.0 - 1e-9) * CS[S_LAM, b]
+        lambda_min_lanes(CS, o_M, n, SC[c_low], OUT[O_LMIN], SC[c_low + 1:], LW)
+        for b in range(nb):
+            CS[S_LAM, b] = OUT[O_LMIN, b]
+    elif with_lambda:
+        for b in range(nb):
             CS[S_LAM, b] = 0.0
             OUT[O_LMIN, b] = 0.0  # M_0 = 0
-        else:
+    else:
+        for b in range(nb):
             OUT[O_LMIN, b] = np.nan
 
 
@@ -544,7 +618,7 @@ def controller_step(k: int, e: F64, cp: F64, kind: int, centers: F64, width: flo
 @njit(cache=True)
 def lane_scratch_rows(n: int) -> int:
     """Rows of the scratch ``SC`` of :func:`controller_lanes` (one column per lane)."""
-    return 3 * n + 4 + 2 * n * n + 2
+    return 3 * n + 4 + 2 * n * n + 3 + (n * n + n + 6)
 
 
 @njit(cache=True)

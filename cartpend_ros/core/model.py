@@ -105,7 +105,7 @@ def plant_coefficients(p: RobotParams, delta_cm: float = 0.0, delta_cM: float = 
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def deriv_lanes(model: int, C: F64, X: F64, TAU: F64, W1: F64, W2: F64, OUT: F64) -> None:
     """Right-hand side dx/dt of the plant for ``nb`` lanes at once, written into OUT (4, nb).
 
@@ -157,7 +157,7 @@ def deriv_lanes(model: int, C: F64, X: F64, TAU: F64, W1: F64, W2: F64, OUT: F64
             OUT[3, b] = (m11 * r2 - m12 * r1) / det
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def rk4_lanes(model: int, C: F64, X: F64, TAU: F64, W1: F64, W2: F64, dt: float,
               substeps: int, K: F64) -> None:
     """Advance the states X (4, nb) in place over ``dt`` with classic RK4, input and
