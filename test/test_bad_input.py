@@ -223,6 +223,24 @@ def test_node_with_a_bad_params_file_exits_2(tmp_path: Path, node: str, case: st
     assert not (tmp_path / 'PWNED').exists()
 
 
+@pytest.mark.ros
+@pytest.mark.parametrize(('ros_args', 'culprit'), [
+    (['-r', 'effort_cmd'], 'effort_cmd'),
+    (['-p', 'dt'], 'dt'),
+    (['-p'], '-p'),
+])
+def test_node_with_malformed_ros_args_exits_2_with_one_line(tmp_path: Path, ros_args: list[str],
+                                                            culprit: str) -> None:
+    proc = subprocess.run([str(BIN / 'plant'), '--ros-args', *ros_args], cwd=tmp_path,
+                          env=_env(), capture_output=True, text=True, timeout=60, check=False)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1 and lines[0].startswith('error: bad ROS arguments'), proc.stderr
+    assert culprit in lines[0]
+    assert 'Traceback' not in proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 # -- property: random overrides ----------------------------------------------------------------
 PARAMS = parameter_table()
 NAMES = [row['name'] for row in PARAMS]

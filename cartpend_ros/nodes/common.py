@@ -260,6 +260,42 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
             self.done.set_result(code)
 
 
+def _rcl_reason(exc: Exception) -> str:
+    """The readable head of an rcl error: without rcl's source locations and lexer detail."""
+    text = ' '.join(str(exc).split())
+    text = text.removeprefix('failed to initialize rcl: ')
+    for cut in ('. Error:', ', at /'):
+        text = text.split(cut, 1)[0]
+    return text
+
+
+def _init_quietly(argv: Sequence[str]) -> None:
+    """``rclpy.init(args=argv)`` with rcl's own stderr output held back while it parses.
+
+    On malformed ``--ros-args`` rcl logs its own error line before rclpy raises, which would
+    make two lines of one error; the caller prints the one. On success whatever rcl wrote is
+    passed on unchanged. A file, not a pipe, holds it: nothing can block on a full buffer.
+    """
+    import tempfile
+
+    sys.stderr.flush()
+    with tempfile.TemporaryFile() as held:
+        saved = os.dup(2)
+        os.dup2(held.fileno(), 2)
+        ok = False
+        try:
+            rclpy.init(args=list(argv))
+            ok = True
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                held.seek(0)
+                text = held.read()
+                if text:
+                    os.write(2, text)
+
+
 def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] | None = None
              ) -> int:
     """The Jazzy node main: init, build, spin until done, destroy, try_shutdown.
@@ -282,10 +318,10 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
     try:
-        rclpy.init(args=argv)
+        _init_quietly(argv)
     except _rclpy.RCLError as exc:  # malformed --ros-args (a rule, a -p value rcl cannot parse)
-        print(f"error: bad ROS arguments {' '.join(argv[1:])!r}: "
-              f"{' '.join(str(exc).split())}", file=sys.stderr)
+        print(f"error: bad ROS arguments {' '.join(argv[1:])!r}: {_rcl_reason(exc)}",
+              file=sys.stderr)
         return 2
     node: GraphNode | None = None
     code = 0
