@@ -12,7 +12,9 @@ no analysis), samples ``VmRSS`` of every node process (and of the supervisor) fr
 - ``missed``: late and missing commands and safe-action steps, from the plant's last
   ``/plant/status`` in the bag (cumulative counters) and the count of flagged steps;
 - ``deadlock``: whether the run ended (``done``) within its duration plus a margin;
-- ``lost``: per-step topics whose message count in the bag differs from the step count.
+- ``lost``: per-step topics whose message count in the bag differs from the step count (the
+  count found);
+- ``cpu_pct``: per process the share of one core it used after warm-up.
 
 The bag is deleted afterwards unless ``--keep`` (ten minutes at 1 kHz is ~0.7 GB).
 """
@@ -66,13 +68,23 @@ def rss_kib(pid: int) -> int | None:
     return None
 
 
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a process (all its threads) so far."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 class Sampler(threading.Thread):
-    """Every ``every`` s: (t, {process: VmRSS kB})."""
+    """Every ``every`` s: (t, {process: VmRSS kB}) and (t, {process: CPU s})."""
 
     def __init__(self, config: Path, every: float) -> None:
         super().__init__(daemon=True)
         self.config, self.every = config, every
         self.samples: list[tuple[float, dict[str, int]]] = []
+        self.cpu: list[tuple[float, dict[str, float]]] = []
         self.stop = threading.Event()
         self.t0 = time.monotonic()
 
@@ -81,7 +93,22 @@ class Sampler(threading.Thread):
             pids = node_pids(self.config) if self.config.exists() else {}
             pids['supervisor'] = os.getpid()
             row = {n: v for n, p in pids.items() if (v := rss_kib(p)) is not None}
-            self.samples.append((time.monotonic() - self.t0, row))
+            t = time.monotonic() - self.t0
+            self.samples.append((t, row))
+            self.cpu.append((t, {n: c for n, p in pids.items() if (c := cpu_s(p)) is not None}))
+
+
+def cpu_report(samples: list[tuple[float, dict[str, float]]], warmup_s: float
+               ) -> dict[str, float]:
+    """Per process: the share of one core it used after warm-up, in percent."""
+    out: dict[str, float] = {}
+    names = sorted({n for _, row in samples for n in row})
+    for n in names:
+        series = [(t, row[n]) for t, row in samples if n in row and t >= warmup_s]
+        if len(series) >= 2 and series[-1][0] > series[0][0]:
+            out[n] = round(100.0 * (series[-1][1] - series[0][1])
+                           / (series[-1][0] - series[0][0]), 1)
+    return out
 
 
 def rss_report(samples: list[tuple[float, dict[str, int]]], warmup_s: float) -> dict[str, Any]:
@@ -161,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         # startup (~5 s) + duration + the recorder's drain; a hang would hit the watchdog
         'deadlock': wall > duration + 120.0,
         'rss': rss_report(sampler.samples, warmup_s=max(10.0, 0.1 * duration)),
+        'cpu_pct': cpu_report(sampler.cpu, warmup_s=max(10.0, 0.1 * duration)),
     }
     try:
         report['bag'] = bag_report(res.bag, n)
@@ -177,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({k: report.get(k) for k in ('exit_code', 'deadlock', 'lost', 'missed',
                                                   'rss_ok')}, indent=2))
     print(f'rss growth %: {growth}', file=sys.stderr)
+    print(f'cpu % of one core: {report["cpu_pct"]}', file=sys.stderr)
     if not args.keep:
         shutil.rmtree(base, ignore_errors=True)
     return 0 if res.exit_code == 0 and not report.get('lost') and report['rss_ok'] else 1

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import io
 import os
 import signal
 import subprocess
@@ -190,15 +189,17 @@ def start_node(name: str, params_file: Path, logdir: Path, env: dict[str, str],
 class StatusListener:
     """A small rclpy node in the supervisor, in the run's domain, following /plant/status.
 
-    Raw subscription, fixed-layout decoding and the EventsExecutor: in realtime mode the plant
-    publishes a status every step, and rclpy's deserialization with the SingleThreadedExecutor
-    cost the supervisor most of a core at 1 kHz (measured with py-spy), CPU the graph needs.
+    Raw subscription, fixed-layout decoding, and no executor: :meth:`spin` sleeps, then takes
+    every status queued meanwhile (rclpy's ``take_message``). In realtime mode the plant
+    publishes a status every step; rclpy's deserialization with the SingleThreadedExecutor
+    cost the supervisor most of a core at 1 kHz (measured with py-spy), and even the
+    EventsExecutor, waking once per message, 18 % of one (bench/bench_soak.py), CPU the graph
+    needs.
     """
 
     def __init__(self, domain_id: int) -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.experimental import EventsExecutor
         from sensor_msgs.msg import JointState
 
         from cartpend_ros.nodes.common import STATUS_QOS
@@ -215,18 +216,9 @@ class StatusListener:
         self.error = False
         self.received = 0
         self.layout = FixedJointState(STATUS_LABELS, len(STATUS_LABELS))
-        self.node.create_subscription(JointState, '/plant/status', self._on_status, STATUS_QOS,
-                                      raw=True)
-        try:
-            self.executor = EventsExecutor(context=self.ctx)
-        except io.UnsupportedOperation:
-            # The wrapper turns faulthandler on, which needs a real stderr (not so when the
-            # caller has replaced sys.stderr); build the executor as the wrapper does.
-            from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-
-            self.executor = _rclpy.EventsExecutor(self.ctx)
-            self.ctx.on_shutdown(self.executor.wake)
-        self.executor.add_node(self.node)
+        self._msg_type = JointState
+        self._sub = self.node.create_subscription(JointState, '/plant/status', self._on_status,
+                                                  STATUS_QOS, raw=True)
 
     def _on_status(self, data: bytes) -> None:
         from cartpend_ros.nodes.messages import decode_joint_state
@@ -238,13 +230,12 @@ class StatusListener:
         self.error = self.error or p[7] != 0.0
 
     def spin(self, timeout: float) -> None:
-        """Wait up to ``timeout`` for a status, then take every one already queued."""
-        self.executor.spin_once(timeout_sec=timeout)
-        for _ in range(100_000):
-            before = self.received
-            self.executor.spin_once(timeout_sec=0.0)
-            if self.received == before:
-                break
+        """Wait ``timeout`` seconds, then take every status queued."""
+        if timeout > 0.0:
+            time.sleep(timeout)
+        take = self._sub.handle.take_message
+        while (got := take(self._msg_type, True)) is not None:
+            self._on_status(got[0])
 
     def drain(self, seconds: float) -> None:
         """Handle pending status messages for up to ``seconds`` (until done or an error)."""
@@ -256,7 +247,6 @@ class StatusListener:
         import rclpy
 
         with contextlib.suppress(Exception):
-            self.executor.shutdown()
             self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
 

@@ -8,6 +8,13 @@ package version, git revision and seed go into the bag's metadata. Chunks are cl
 (``rosbags`` writes ``metadata.yaml`` and the MCAP summary only at close; ``cartpend analyze``
 salvages a bag without them).
 
+The data subscriptions belong to a helper node, ``recorder_sink``, that no executor spins: a
+timer of the recorder drains them every ``DRAIN_PERIOD_S`` (rclpy's ``take_message``) and writes
+what it took in stamp order. An executor would wake for each message; on this kind of machine
+that cost about 31 µs of CPU per message against 11 µs when drained in batches (measured with
+8 topics at 1 kHz), and in realtime mode the recorder, below the loop's SCHED_FIFO threads,
+fell behind until the plant's reliable publishers gave up (a 10-minute soak failed at 560 s).
+
 When the plant announces ``done``, the recorder waits until every per-step topic holds one
 message per step (or a grace period passes), closes the bag, reports the check and exits.
 """
@@ -23,6 +30,7 @@ from typing import Any
 
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
+from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -38,7 +46,7 @@ from cartpend_ros.nodes.messages import (
     raw_stamp_ns,
 )
 
-PROGRESS_EVERY = 100  # /joint_states messages between reports on /recorder/progress
+DRAIN_PERIOD_S = 0.01  # the data subscriptions are drained this often (steady clock)
 GRACE_S = 10.0  # after done: wall time without a new message before the bag is closed
 
 
@@ -103,12 +111,15 @@ class RecorderNode(GraphNode):
                       for t in self.topics}
         self._flush_chunk()
         self.counts = dict.fromkeys(self.topics, 0)
-        self.subs = []
+        # The data subscriptions live on a node that is never spun (see the module docstring);
+        # global --ros-args (remappings) apply to it as to the recorder.
+        self.sink = Node('recorder_sink', context=self.context)
+        self.subs: list[tuple[str, Any, Any, Any, bool]] = []
         for t in self.topics:
             msg_type = Clock if t == '/clock' else JointState
             qos = STATUS_QOS if t == '/plant/status' else DATA_QOS
-            sub = self.create_subscription(msg_type, t, self._callback(t), qos, raw=True)
-            self.subs.append(sub)
+            sub = self.sink.create_subscription(msg_type, t, _never_called, qos, raw=True)
+            self.subs.append((t, sub.handle, msg_type, self.conns[t], t == '/plant/status'))
             if t != '/plant/status':
                 self.expect_publisher(sub)
         self.progress_msg = Int64()
@@ -117,30 +128,38 @@ class RecorderNode(GraphNode):
         self._drained = 0  # messages recorded when on_timer last looked
         self.closed = False
         self.steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.drain_timer = self.create_timer(DRAIN_PERIOD_S, self.drain, clock=self.steady)
         self.timer = self.create_timer(0.05, self.on_timer, clock=self.steady)
         self.start_readiness()
 
-    def _callback(self, topic: str) -> Any:
-        conn = self.conns[topic]
-        write = self.writer.write
+    def drain(self) -> None:
+        """Take every message waiting on the data subscriptions and write them, in stamp order
+        (ties in the order of :data:`TOPICS`), into the bag."""
+        if self.closed:
+            return
+        batch: list[tuple[int, int, bytes]] = []
         counts = self.counts
-        status = topic == '/plant/status'
-
-        def cb(data: bytes) -> None:
-            if self.closed:
-                return
-            write(conn, raw_stamp_ns(data), data)
-            counts[topic] += 1
-            if topic == '/joint_states' and counts[topic] % PROGRESS_EVERY == 0:
-                self.publish_progress()
-            if self.storage.chunk.bio.tell() >= self.chunk_size:
-                self._flush_chunk()
-            if status and self.done_at is None:
-                msg = deserialize_message(data, JointState)
-                if msg.position[2] != 0.0:  # done
+        for i, (topic, handle, msg_type, _, status) in enumerate(self.subs):
+            n = 0
+            while (got := handle.take_message(msg_type, True)) is not None:
+                data = got[0]
+                batch.append((raw_stamp_ns(data), i, data))
+                n += 1
+                if status and self.done_at is None and _status_done(data):
                     self.done_at = time.monotonic()
-
-        return cb
+            counts[topic] += n
+        if not batch:
+            return
+        batch.sort(key=_stamp_then_topic)
+        write = self.writer.write
+        subs = self.subs
+        chunk = self.storage.chunk
+        for stamp, i, data in batch:
+            write(subs[i][3], stamp, data)
+            if chunk.bio.tell() >= self.chunk_size:
+                self._flush_chunk()
+                chunk = self.storage.chunk
+        self.publish_progress()
 
     def publish_progress(self) -> None:
         """Steps fully recorded (the minimum over the per-step topics), for the plant."""
@@ -159,6 +178,7 @@ class RecorderNode(GraphNode):
         return all(self.counts[t] >= self.n_steps for t in PER_STEP_TOPICS if t in self.counts)
 
     def on_timer(self) -> None:
+        self.drain()
         if not self.closed:
             # Also on a timer: the /joint_states count alone stops once the plant holds a step
             # back, while the other topics are still draining (that deadlocked a loaded run).
@@ -184,8 +204,26 @@ class RecorderNode(GraphNode):
 
     def close(self) -> None:
         if not self.closed:
+            self.drain()
             self.closed = True
             self.writer.close()
+
+    def destroy_node(self) -> None:
+        self.sink.destroy_node()
+        super().destroy_node()
+
+
+def _never_called(_: bytes) -> None:  # the sink node is not spun; drain() takes its messages
+    raise AssertionError('recorder_sink is drained, not spun')
+
+
+def _stamp_then_topic(item: tuple[int, int, bytes]) -> tuple[int, int]:
+    return item[0], item[1]
+
+
+def _status_done(data: bytes) -> bool:
+    msg = deserialize_message(data, JointState)
+    return bool(msg.position[2] != 0.0)
 
 
 def main(args: Sequence[str] | None = None) -> int:
