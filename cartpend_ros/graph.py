@@ -216,7 +216,6 @@ class StatusListener:
         self.error = False
         self.received = 0
         self.layout = FixedJointState(STATUS_LABELS, len(STATUS_LABELS))
-        self._msg_type = JointState
         self._sub = self.node.create_subscription(JointState, '/plant/status', self._on_status,
                                                   STATUS_QOS, raw=True)
 
@@ -234,7 +233,7 @@ class StatusListener:
         if timeout > 0.0:
             time.sleep(timeout)
         take = self._sub.handle.take_message
-        while (got := take(self._msg_type, True)) is not None:
+        while (got := take(self._sub.msg_type, True)) is not None:
             self._on_status(got[0])
 
     def drain(self, seconds: float) -> None:

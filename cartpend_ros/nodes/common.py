@@ -282,18 +282,14 @@ def _init_quietly(argv: Sequence[str]) -> None:
     with tempfile.TemporaryFile() as held:
         saved = os.dup(2)
         os.dup2(held.fileno(), 2)
-        ok = False
         try:
             rclpy.init(args=list(argv))
-            ok = True
         finally:
             os.dup2(saved, 2)
             os.close(saved)
-            if ok:
-                held.seek(0)
-                text = held.read()
-                if text:
-                    os.write(2, text)
+        held.seek(0)
+        if text := held.read():
+            os.write(2, text)
 
 
 def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] | None = None

@@ -25,13 +25,13 @@ import subprocess
 import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Int64
@@ -42,7 +42,10 @@ from cartpend_ros.nodes.messages import (
     EXPERIMENT_TOPIC,
     PER_STEP_TOPICS,
     PROGRESS_TOPIC,
+    STATUS_LABELS,
     TOPICS,
+    FixedJointState,
+    decode_joint_state,
     raw_stamp_ns,
 )
 
@@ -111,15 +114,16 @@ class RecorderNode(GraphNode):
                       for t in self.topics}
         self._flush_chunk()
         self.counts = dict.fromkeys(self.topics, 0)
+        self.status_layout = FixedJointState(STATUS_LABELS, len(STATUS_LABELS))
         # The data subscriptions live on a node that is never spun (see the module docstring);
         # global --ros-args (remappings) apply to it as to the recorder.
         self.sink = Node('recorder_sink', context=self.context)
-        self.subs: list[tuple[str, Any, Any, Any, bool]] = []
+        self.subs: list[tuple[str, Any, Any, Any]] = []  # topic, handle, type, connection
         for t in self.topics:
             msg_type = Clock if t == '/clock' else JointState
             qos = STATUS_QOS if t == '/plant/status' else DATA_QOS
             sub = self.sink.create_subscription(msg_type, t, _never_called, qos, raw=True)
-            self.subs.append((t, sub.handle, msg_type, self.conns[t], t == '/plant/status'))
+            self.subs.append((t, sub.handle, msg_type, self.conns[t]))
             if t != '/plant/status':
                 self.expect_publisher(sub)
         self.progress_msg = Int64()
@@ -137,25 +141,24 @@ class RecorderNode(GraphNode):
         (ties in the order of :data:`TOPICS`), into the bag."""
         if self.closed:
             return
-        batch: list[tuple[int, int, bytes]] = []
+        batch: list[tuple[int, int, Any, bytes]] = []
         counts = self.counts
-        for i, (topic, handle, msg_type, _, status) in enumerate(self.subs):
+        for i, (topic, handle, msg_type, conn) in enumerate(self.subs):
             n = 0
             while (got := handle.take_message(msg_type, True)) is not None:
                 data = got[0]
-                batch.append((raw_stamp_ns(data), i, data))
+                batch.append((raw_stamp_ns(data), i, conn, data))
                 n += 1
-                if status and self.done_at is None and _status_done(data):
+                if topic == '/plant/status' and self.done_at is None and self._status_done(data):
                     self.done_at = time.monotonic()
             counts[topic] += n
         if not batch:
             return
-        batch.sort(key=_stamp_then_topic)
+        batch.sort(key=itemgetter(0, 1))  # stable: a topic's messages keep their order
         write = self.writer.write
-        subs = self.subs
         chunk = self.storage.chunk
-        for stamp, i, data in batch:
-            write(subs[i][3], stamp, data)
+        for stamp, _, conn, data in batch:
+            write(conn, stamp, data)
             if chunk.bio.tell() >= self.chunk_size:
                 self._flush_chunk()
                 chunk = self.storage.chunk
@@ -177,12 +180,12 @@ class RecorderNode(GraphNode):
         """Every per-step topic holds one message per step."""
         return all(self.counts[t] >= self.n_steps for t in PER_STEP_TOPICS if t in self.counts)
 
+    def _status_done(self, data: bytes) -> bool:
+        return bool(decode_joint_state(self.status_layout, data)[1][2] != 0.0)
+
     def on_timer(self) -> None:
-        self.drain()
-        if not self.closed:
-            # Also on a timer: the /joint_states count alone stops once the plant holds a step
-            # back, while the other topics are still draining (that deadlocked a loaded run).
-            self.publish_progress()
+        # drain() publishes the progress after every batch (the minimum over all per-step
+        # topics, so a plant held back still sees the other topics catching up).
         if self.done_at is None or self.closed:
             return
         # The grace period runs from the last message, not from done: a recorder that lags
@@ -215,15 +218,6 @@ class RecorderNode(GraphNode):
 
 def _never_called(_: bytes) -> None:  # the sink node is not spun; drain() takes its messages
     raise AssertionError('recorder_sink is drained, not spun')
-
-
-def _stamp_then_topic(item: tuple[int, int, bytes]) -> tuple[int, int]:
-    return item[0], item[1]
-
-
-def _status_done(data: bytes) -> bool:
-    msg = deserialize_message(data, JointState)
-    return bool(msg.position[2] != 0.0)
 
 
 def main(args: Sequence[str] | None = None) -> int:
