@@ -11,7 +11,7 @@
 Each subcommand is a typed ``cmd_<name>(args) -> int``; heavy imports (cvxpy, matplotlib,
 rclpy, numba) happen inside the command that needs them, so ``cartpend --help`` is instant.
 ``sim``, ``run``, ``analyze``, ``compare`` and ``sweep`` hand the parsed namespace to their
-implementation (``runs.run_sim``, ``graph.run_graph``, ``analysis.bag.analyze_bag``,
+implementation (``sim.run_sim``, ``graph.run_graph``, ``analysis.bag.analyze_bag``,
 ``analysis.compare.compare_runs``, ``sweep.run_sweep``). The namespace carries the option names
 below as attributes (``config``, ``bag``, ``runs``, ``out``, ``duration``, ``mode``, ``set``,
 ``vary``, ``samples``, ``seed``, ``scheduler``, ``keep_tables``, ``graph``) and, for commands with
@@ -328,8 +328,8 @@ def _dispatch(args: argparse.Namespace, module: str, function: str) -> int:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    """``cartpend sim``: the closed loop offline; :func:`cartpend_ros.runs.run_sim`."""
-    return _dispatch(args, 'cartpend_ros.runs', 'run_sim')
+    """``cartpend sim``: the closed loop offline; :func:`cartpend_ros.sim.run_sim`."""
+    return _dispatch(args, 'cartpend_ros.sim', 'run_sim')
 
 
 def cmd_run(args: argparse.Namespace) -> int:
