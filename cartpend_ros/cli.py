@@ -397,6 +397,8 @@ def _design_text(exp: Experiment, res: DesignResult, L_pinv: Any, LB_pinv: float
                  from_pinv: bool) -> str:
     import numpy as np
 
+    from cartpend_ros.experiment import format_float
+
     bound = 'none' if res.gain_bound is None else f'{res.gain_bound:g}'
     source = 'L = B^+' if from_pinv else f'L of {exp.name}'
     lines = [
@@ -407,7 +409,7 @@ def _design_text(exp: Experiment, res: DesignResult, L_pinv: Any, LB_pinv: float
         f'LB     = {res.LB:.6g}   ({source} = {_vec(res.L)})',
         f'L_pinv = {_vec(L_pinv)}   (L = B^+ gives LB = {LB_pinv:.6g})',
         f'solver = {res.solver}, {1e3 * res.solve_time:.1f} ms',
-        f"use it: --set 'ismc_controller.C=[{', '.join(_yaml_float(c) for c in res.C)}]'",
+        f"use it: --set 'ismc_controller.C=[{', '.join(format_float(c) for c in res.C)}]'",
     ]
     return '\n'.join(lines)
 
@@ -426,15 +428,6 @@ def _poles(poles: Any) -> str:
         else:
             parts.append(f'{p.real:.4g}')
     return ', '.join(parts)
-
-
-def _yaml_float(x: float) -> str:
-    """A float the experiment loader reads as a float (rcl rules: a decimal point)."""
-    text = repr(float(x))
-    mantissa, e, exponent = text.partition('e')
-    if '.' not in mantissa:
-        mantissa += '.0'
-    return mantissa + e + exponent
 
 
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {

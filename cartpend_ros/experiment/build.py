@@ -1,0 +1,137 @@
+"""Flat, checked values -> :class:`~cartpend_ros.core.params.Experiment`.
+
+Parameters not given take their defaults (a per-feature list adapts to the number of features),
+the rules that involve more than one parameter are checked (spec: interfaces.md, model.md
+section 6), and the frozen dataclasses are constructed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from collections.abc import Mapping
+from typing import Any
+
+from cartpend_ros.core.params import Experiment, n_features
+from cartpend_ros.experiment.errors import Where
+from cartpend_ros.experiment.rcl import format_float
+from cartpend_ros.experiment.schema import (
+    ParamSpec,
+    is_dataclass_type,
+    parameter_specs,
+    type_hints,
+)
+
+__all__ = ['build_experiment', 'feature_default', 'with_defaults']
+
+# List-length rules across fields: the activation and centres that fix the number of features.
+_FEATURE_RULES = {'n_ctrl': 'ismc_controller', 'n_att': 'fdi_attacker.attack'}
+
+
+def feature_default(spec: ParamSpec, values: Mapping[str, object], where: Where) -> object:
+    """The default of a parameter not given; a per-feature list adapts to the feature count
+    that ``values`` (which hold every activation and centre list) give."""
+    if not isinstance(spec.length, str) or spec.length not in _FEATURE_RULES:
+        return spec.default
+    prefix = _FEATURE_RULES[spec.length]
+    psi = values[f'{prefix}.psi']
+    centres = values[f'{prefix}.rbf_centers']
+    assert isinstance(psi, str) and isinstance(centres, tuple)
+    n = n_features(psi, centres)
+    default = spec.default
+    assert isinstance(default, tuple)
+    if len(default) == n:
+        return default
+    if spec.length == 'n_ctrl' and len(set(default)) == 1:
+        return (default[0],) * n
+    raise where.err(spec.name, f'{prefix}.psi is rbf with {n} centres, so {spec.name} needs '
+                    f'{n} values: set it (its default has {len(default)})')
+
+
+def with_defaults(given: Mapping[str, object], where: Where, *,
+                  features: bool = True) -> dict[str, object]:
+    """``given`` completed with the defaults; ``features=False`` leaves out the per-feature lists
+    (whose defaults depend on the rest)."""
+    values = dict(given)
+    specs = parameter_specs()
+    for spec in specs:
+        if spec.name not in values and spec.length not in _FEATURE_RULES:
+            values[spec.name] = spec.default
+    if features:
+        for spec in specs:
+            if spec.name not in values:
+                values[spec.name] = feature_default(spec, values, where)
+    return values
+
+
+def _seconds_ns(x: float) -> int | None:
+    """``x`` s in integer nanoseconds, or None if it is not a whole number of them."""
+    ns = round(x * 1e9)
+    return ns if math.isclose(ns / 1e9, x, rel_tol=1e-9, abs_tol=1e-15) else None
+
+
+def _cross_check(values: Mapping[str, object], where: Where) -> None:
+    """The rules that involve more than one parameter (interfaces.md, model.md section 6)."""
+    for rule, prefix in _FEATURE_RULES.items():
+        psi = typing.cast(str, values[f'{prefix}.psi'])
+        centres = typing.cast(tuple[float, ...], values[f'{prefix}.rbf_centers'])
+        n = n_features(psi, centres)
+        for spec in parameter_specs():
+            if spec.length == rule:
+                got = len(typing.cast(tuple[float, ...], values[spec.name]))
+                if got != n:
+                    what = f'{len(centres) // 4} rbf centres' if psi == 'rbf' else f'psi {psi}'
+                    raise where.err(spec.name, f'expected {n} values, one per feature ({what}), '
+                                    f'got {got}')
+    amplitudes = typing.cast(tuple[float, ...], values['reference.amplitudes'])
+    frequencies = typing.cast(tuple[float, ...], values['reference.frequencies'])
+    if len(amplitudes) != len(frequencies):
+        raise where.err('reference.frequencies', f'expected as many values as '
+                        f'reference.amplitudes ({len(amplitudes)}), got {len(frequencies)}')
+    dt = typing.cast(float, values['dt'])
+    dt_ns = _seconds_ns(dt)
+    if not dt_ns:
+        raise where.err('dt', f'{dt!r} s is not a whole number of nanoseconds: write e.g. '
+                        f'{format_float(max(1, round(dt * 1e9)) / 1e9)}')
+
+    def multiple(name: str, x: float) -> None:
+        ns = _seconds_ns(x)
+        if ns is None or ns % dt_ns:
+            k = round(x / dt)
+            raise where.err(name, f'{x!r} s is not a whole multiple of dt = {dt!r} s: write '
+                            f'e.g. {format_float(k * dt_ns / 1e9)}')
+
+    multiple('duration', typing.cast(float, values['duration']))
+    start = typing.cast(float, values['fdi_attacker.attack.start'])
+    stop = typing.cast(float, values['fdi_attacker.attack.stop'])
+    multiple('fdi_attacker.attack.start', start)
+    if stop != -1.0:
+        if not stop > start:
+            raise where.err('fdi_attacker.attack.stop', f'expected -1 (until the end) or a time '
+                            f'after fdi_attacker.attack.start = {start!r} s, got {stop!r}')
+        multiple('fdi_attacker.attack.stop', stop)
+    multiple('fdi_attacker.attack.shift', typing.cast(float, values['fdi_attacker.attack.shift']))
+
+
+def _construct(cls: type, path: tuple[str, ...], values: Mapping[str, object]) -> Any:
+    kwargs: dict[str, object] = {}
+    hints = type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.metadata.get('internal'):
+            continue
+        hint = hints[f.name]
+        p = (*path, f.name)
+        kwargs[f.name] = _construct(hint, p, values) if is_dataclass_type(hint) \
+            else values['.'.join(p)]
+    return cls(**kwargs)
+
+
+def build_experiment(given: Mapping[str, object], name: str, where: Where) -> Experiment:
+    """The experiment of checked values (dotted name -> value; the rest take their defaults),
+    after the rules across parameters; ConfigError (prefixed by ``where``) if one is broken."""
+    values = with_defaults(given, where)
+    _cross_check(values, where)
+    exp = _construct(Experiment, (), values)
+    assert isinstance(exp, Experiment)
+    return dataclasses.replace(exp, name=name)
