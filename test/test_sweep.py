@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import re
+import sys
 import types
 from pathlib import Path
 from typing import Any
@@ -205,6 +208,37 @@ def test_results_equal_simulate_and_compute_metrics() -> None:
     assert [r.failed for r in results] == [False, True, False, True]  # C[3] = 1e6 diverges
 
 
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+_BAR = r'  sweep \[(#*)\.*\] (\d)/2 samples +([0-9.]+) %  +[0-9.]+ s, ETA +[0-9.]+ s'
+
+
+@pytest.mark.parametrize('tty', [False, True])
+def test_progress_bar(monkeypatch: Any, tty: bool) -> None:
+    d = build_design(PAPER, [f'{W1}=[-1.0, 1.0]'], duration=SHORT)
+    items = list(enumerate(validate(d)))
+    stream = _Terminal() if tty else io.StringIO()
+    monkeypatch.setattr(sys, 'stderr', stream)
+    run_samples(items, size=1)
+    text = stream.getvalue()
+    # the first chunk is drawn (nothing was drawn before), the last one always
+    if tty:  # redrawn in place; the line is ended once every sample is done
+        assert text.startswith('\r') and text.endswith('\n') and text.count('\n') == 1
+        lines = text[1:-1].split('\r')
+    else:
+        assert '\r' not in text
+        lines = text.splitlines()
+    got = [re.fullmatch(_BAR, line) for line in lines]
+    assert all(got), lines
+    assert [(len(m[1]), m[2], m[3]) for m in got if m] == [(15, '1', '50.0'), (30, '2', '100.0')]
+    stream.truncate(0)
+    run_samples(items, size=1, progress=False)
+    assert stream.getvalue() == ''
+
+
 def test_cli_writes_csv_json_summary_and_1d_plot(tmp_path: Path, capsys: Any) -> None:
     code, out = sweep(tmp_path, '--vary', f'{W1}=lin(-1.0, 1.0, 3)', '--duration', str(SHORT))
     assert code == 0
@@ -314,7 +348,7 @@ def test_diverging_samples_are_rows_not_errors(tmp_path: Path) -> None:
     assert json.loads((out / 'sweep.json').read_text())['failed'][0]['index'] == 1
 
 
-# --- --graph (the ROS 2 replay), with the graph and the bag reader mocked ------------------------
+# --- --graph: comparing the bag with the offline run ---------------------------------------------
 
 
 def test_graph_indices() -> None:
@@ -324,23 +358,48 @@ def test_graph_indices() -> None:
     assert graph_indices(3, 3) == [0, 1, 2]
 
 
-def test_compare_columns() -> None:
-    res = simulate(load_experiment(PAPER, {'duration': SHORT}))
-    cols = dict(res.columns)
-    assert compare_columns(cols, res.columns)[0]
+@pytest.fixture(scope='module')
+def short_run() -> dict[str, np.ndarray]:
+    return dict(simulate(load_experiment(PAPER, {'duration': SHORT})).columns)
+
+
+def test_compare_columns(short_run: dict[str, np.ndarray]) -> None:
+    cols = {k: v.copy() for k, v in short_run.items()}
+    assert compare_columns(cols, short_run)[0]
     shifted = {**cols, 'x': cols['x'] + 2e-9}
-    ok, diff, col, msg = compare_columns(shifted, res.columns)
+    ok, diff, col, msg = compare_columns(shifted, short_run)
     assert not ok and col == 'x' and diff == pytest.approx(2e-9, rel=1e-3)
     assert 'differ by more than 1e-09: x' in msg
     ok, _, col, msg = compare_columns({k: v for k, v in cols.items() if k != 'w_hat_2'},
-                                      res.columns)
+                                      short_run)
     assert not ok and 'lacks column(s) w_hat_2' in msg
     extras_missing = {k: v for k, v in cols.items() if k != 'tau_1'}
-    ok, _, _, msg = compare_columns(extras_missing, res.columns)
+    ok, _, _, msg = compare_columns(extras_missing, short_run)
     assert ok and 'not in the bag: tau_1' in msg
 
 
+@pytest.mark.parametrize('column', ['theta', 'w_hat_1', 'effort'])
+@pytest.mark.parametrize(('delta', 'match'), [(0.0, True), (5e-10, True), (2e-9, False),
+                                              (1e-3, False), (math.nan, False)])
+def test_compare_columns_one_cell(short_run: dict[str, np.ndarray], column: str, delta: float,
+                                  match: bool) -> None:
+    bag = {k: v.copy() for k, v in short_run.items()}
+    bag[column][17] += delta
+    ok, diff, worst, msg = compare_columns(bag, short_run)
+    assert ok is match, msg
+    if delta == 0.0:
+        assert diff == 0.0 and msg.startswith(f'{len(short_run)} columns match')
+    elif math.isnan(delta):
+        assert (diff, worst) == (math.inf, column)
+        assert msg.endswith(f': {column}')
+    else:
+        assert worst == column and diff == pytest.approx(delta, rel=1e-3)
+        assert (f'differ by more than 1e-09: {column}' in msg) is not match
+
+
 def _mock_graph(monkeypatch: Any, perturb: float) -> list[Path]:
+    """run_experiment_graph and read_bag replaced: the bag is the offline run of the sample's
+    W[1], its theta shifted by ``perturb``."""
     import cartpend_ros.analysis.bag as bag
     import cartpend_ros.graph as graph
 
@@ -351,7 +410,6 @@ def _mock_graph(monkeypatch: Any, perturb: float) -> list[Path]:
         assert quiet and exp.mode == 'lockstep'
         calls.append(rundir)
         (rundir / 'bag').mkdir(parents=True)
-        np.save(rundir / 'bag' / 'x.npy', np.zeros(1))
         (rundir / 'exp.json').write_text(json.dumps({'W1': exp.fdi_attacker.attack.W[1]}))
         return graph.GraphRun(rundir, rundir / 'bag', 0, 'ok')
 
@@ -366,27 +424,42 @@ def _mock_graph(monkeypatch: Any, perturb: float) -> list[Path]:
     return calls
 
 
-def test_graph_replay_matches(tmp_path: Path, monkeypatch: Any) -> None:
-    calls = _mock_graph(monkeypatch, 0.0)
+def test_graph_replay_mismatch_exits_1(tmp_path: Path, monkeypatch: Any, capsys: Any) -> None:
+    calls = _mock_graph(monkeypatch, 1e-6)
     code, out = sweep(tmp_path, '--vary', f'{W1}=[-1.0, 0.0, 1.0]', '--duration', str(SHORT),
                       '--graph', '2')
-    assert code == 0
-    assert [p.name for p in calls] == ['sample_000000', 'sample_000002']
-    checks = json.loads((out / 'sweep.json').read_text())['graph_checks']
-    assert [(c['index'], c['ok'], c['max_abs_diff']) for c in checks] == [(0, True, 0.0),
-                                                                           (2, True, 0.0)]
-    assert '## ROS 2 graph replays' in (out / 'summary.md').read_text()
-
-
-def test_graph_replay_mismatch_exits_1(tmp_path: Path, monkeypatch: Any, capsys: Any) -> None:
-    _mock_graph(monkeypatch, 1e-6)
-    code, out = sweep(tmp_path, '--vary', f'{W1}=[-1.0, 1.0]', '--duration', str(SHORT),
-                      '--graph', '1')
     assert code == 1
-    assert 'replay of sample(s) 0 did not match' in capsys.readouterr().err
-    check = json.loads((out / 'sweep.json').read_text())['graph_checks'][0]
-    assert not check['ok'] and check['worst_column'] == 'theta'
+    assert [p.name for p in calls] == ['sample_000000', 'sample_000002']
+    assert 'replay of sample(s) 0, 2 did not match' in capsys.readouterr().err
+    checks = json.loads((out / 'sweep.json').read_text())['graph_checks']
+    assert [(c['index'], c['ok'], c['worst_column']) for c in checks] == [
+        (0, False, 'theta'), (2, False, 'theta')]
+    assert checks[0]['max_abs_diff'] == pytest.approx(1e-6, rel=1e-6)
+    assert '## ROS 2 graph replays' in (out / 'summary.md').read_text()
     assert (out / 'samples.csv').exists()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_graph_replay_matches_the_offline_run(tmp_path: Path, monkeypatch: Any) -> None:
+    """The real replay: the graph's bag of samples 0 and 2 against their offline runs."""
+    pytest.importorskip('rclpy')
+    from cartpend_ros.analysis.bag import read_bag
+
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    code, out = sweep(tmp_path, '--vary', f'{W1}=[-1.0, 0.0, 1.0]', '--duration', '0.3',
+                      '--graph', '2')
+    checks = json.loads((out / 'sweep.json').read_text())['graph_checks']
+    assert code == 0, checks
+    assert [(c['index'], c['ok']) for c in checks] == [(0, True), (2, True)], checks
+    assert all(c['max_abs_diff'] <= 1e-9 for c in checks)
+    assert sorted(p.name for p in (out / 'graph').iterdir()) == ['sample_000000',
+                                                                  'sample_000002']
+    # the comparison sees the sample: sample 0's bag does not match sample 2's offline run
+    bag = read_bag(out / 'graph' / 'sample_000000' / 'bag').columns
+    other = simulate(load_experiment(PAPER, {W1: 1.0, 'duration': 0.3})).columns
+    ok, _, _, msg = compare_columns(bag, other)
+    assert not ok, msg
 
 
 # --- Dask and the real graph (slow) --------------------------------------------------------------
@@ -473,18 +546,6 @@ def test_unreachable_scheduler_exits_2(tmp_path: Path, capsys: Any) -> None:
     assert sw.check_scheduler(f'tcp://127.0.0.1:{port}')
     # the scheduler is checked before any work, but the run directory exists by then
     assert not (out / 'samples.csv').exists()
-
-
-@pytest.mark.ros
-@pytest.mark.slow
-def test_graph_replay_real(tmp_path: Path) -> None:
-    pytest.importorskip('rclpy')
-    code, out = sweep(tmp_path, '--vary', f'{W1}=[-0.5, 0.5]', '--duration', '2.0',
-                      '--graph', '1')
-    check = json.loads((out / 'sweep.json').read_text())['graph_checks'][0]
-    assert code == 0, check
-    assert check['ok'] and check['max_abs_diff'] <= 1e-9
-    assert (out / 'graph' / 'sample_000000' / 'bag').is_dir()
 
 
 def test_design_is_a_frozen_value() -> None:

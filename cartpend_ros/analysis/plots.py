@@ -52,8 +52,11 @@ def _figure(nrows: int = 1, *, height: float = 3.6) -> tuple[Figure, Any]:
     return fig, axes
 
 
-def _plain(text: str) -> str:
-    # A user's name is not mathtext: a lone '$' would make matplotlib fail.
+def escape_mathtext(text: str) -> str:
+    """``text`` with every ``$`` escaped, so matplotlib draws a user's name as written.
+
+    A lone ``$`` would start mathtext and make matplotlib fail.
+    """
     return text.replace('$', r'\$')
 
 
@@ -86,7 +89,7 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     outdir.mkdir(parents=True, exist_ok=True)
     col = {k: np.asarray(v, dtype=np.float64) for k, v in columns.items()}
     t = col['t']
-    name = _plain(exp.name)
+    name = escape_mathtext(exp.name)
     paths: list[Path] = []
 
     # Figure 1: paths, actual solid, reference dashed.
@@ -207,7 +210,7 @@ def overlay_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray]]], outdir
         fig, (ax,) = _figure()
         for label, col in tables:
             y = col['effort'] if j == 2 else error_matrix(col)[:, j]
-            ax.plot(col['t'], y, lw=1.0, label=_plain(label))
+            ax.plot(col['t'], y, lw=1.0, label=escape_mathtext(label))
         ax.set_ylabel(ylabel)
         _legend(ax)
         ax.set_title(f'comparison: {what}')
@@ -219,7 +222,7 @@ def overlay_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray]]], outdir
     if werrs:
         fig, (ax,) = _figure()
         for label, t, w in werrs:
-            ax.plot(t, w, lw=1.0, label=_plain(label))
+            ax.plot(t, w, lw=1.0, label=escape_mathtext(label))
         ax.set_ylabel(r'weight error $\|\hat{W} - W\|$ (N)')
         _legend(ax)
         ax.set_title('comparison: weight estimation error')

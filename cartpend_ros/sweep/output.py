@@ -1,0 +1,171 @@
+"""The files of a sweep: samples.csv, sweep.json, summary.md and the figures.
+
+``samples.csv`` has one row per sample: ``index``, the varied values, ``failed`` (0/1) and every
+metric of docs/metrics.md, values written with :func:`format_value` (floats with ``repr``, so
+they read back to the same doubles). ``sweep.json`` holds the design, the run facts, the
+failures, the graph checks, the figures, the versions and the command line; ``summary.md`` the
+same for a reader, with min / median / max of the main metrics.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import platform
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cartpend_ros.sweep.backends import SampleResult
+from cartpend_ros.sweep.design import Design
+from cartpend_ros.sweep.replay import GRAPH_TOLERANCE, GraphCheck
+from cartpend_ros.sweep.spec import Axis, format_value
+
+
+def metric_names(results: Sequence[SampleResult]) -> list[str]:
+    """Every metric key, in first-seen order (``w_hat_<i>_final`` vary with the features)."""
+    names: dict[str, None] = {}
+    for r in results:
+        for k in r.metrics:
+            names.setdefault(k, None)
+    return list(names)
+
+
+def samples_csv(design: Design, results: Sequence[SampleResult]) -> str:
+    """The text of samples.csv: index, the varied values, failed, every metric."""
+    metrics = metric_names(results)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator='\n')
+    w.writerow(['index', *(a.name for a in design.axes), 'failed', *metrics])
+    for r in results:
+        values = design.values(r.index)
+        w.writerow([r.index, *(format_value(values[a.name]) for a in design.axes),
+                    int(r.failed), *(format_value(float(r.metrics.get(m, math.nan)))
+                                     for m in metrics)])
+    return buf.getvalue()
+
+
+def _versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {'python': platform.python_version(), 'platform': platform.platform()}
+    for dist in ('cartpend_ros', 'numpy', 'numba', 'scipy', 'matplotlib', 'dask',
+                 'distributed'):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = 'not installed'
+    return out
+
+
+def _axis_values(a: Axis) -> str:
+    """The values column of summary.md's design table (the first 12)."""
+    if a.values is None:
+        return 'drawn per random point'
+    shown = [t if not isinstance(v, float) else f'{v:.6g}'
+             for v, t in zip(a.values[:12], a.texts[:12], strict=True)]
+    return ', '.join(shown) + (' …' if a.size > 12 else '')
+
+
+def summary_md(design: Design, results: Sequence[SampleResult], facts: Mapping[str, Any],
+               figures: Sequence[Path], checks: Sequence[GraphCheck], outdir: Path) -> str:
+    """The text of summary.md."""
+    from cartpend_ros.analysis.report import fmt
+    from cartpend_ros.analysis.sweep_plots import (
+        PLOT_METRICS,
+        metric_unit,
+        metric_values,
+        plotted_metrics,
+    )
+
+    failed = [r for r in results if r.failed]
+    lines = [f'# Sweep of {design.config}', '']
+    lines += ['## Design', '', '| parameter | SPEC | unit | values |', '|---|---|---|---|']
+    for a in design.axes:
+        lines.append(f'| `{a.name}` | `{a.text}` | {a.unit} | {_axis_values(a)} |')
+    shape = ' × '.join(str(s) for s in design.grid_shape) or 'no grid'
+    lines += ['', f'Grid {shape}; random points {design.n_random if design.random_axes else 0}'
+              f' (seed {design.seed}); {design.size} samples in the design, '
+              f'{len(results)} run.']
+    if design.fixed:
+        lines.append('Fixed: ' + ', '.join(f'`{k}={format_value(v)}`'
+                                           for k, v in design.fixed.items()) + '.')
+    lines += ['', f'Backend: {facts.get("backend")}, chunks of {facts.get("chunk_size")}, '
+              f'{facts.get("wall_s", math.nan):.1f} s wall, '
+              f'{facts.get("sim_s_per_wall_s", math.nan):.0f} simulated s per wall s.', '']
+    lines += [f'Failed (non-finite) samples: {len(failed)}.']
+    for r in failed[:20]:
+        lines.append(f'- sample {r.index}: {r.message}')
+    if len(failed) > 20:
+        lines.append(f'- … and {len(failed) - 20} more (samples.csv, column failed)')
+    metrics = plotted_metrics(results) or [m for m in PLOT_METRICS if m in metric_names(results)]
+    if metrics:
+        lines += ['', '## Metrics over the samples', '',
+                  '| metric | unit | min | median | max | best sample |',
+                  '|---|---|---|---|---|---|']
+        for m in metrics:
+            v = metric_values(results, m)
+            ok = np.isfinite(v)
+            if not np.any(ok):
+                continue
+            best = results[int(np.nanargmin(np.where(ok, v, np.nan)))].index
+            lines.append(f'| `{m}` | {metric_unit(m)} | {fmt(float(np.min(v[ok])))} | '
+                         f'{fmt(float(np.median(v[ok])))} | {fmt(float(np.max(v[ok])))} | '
+                         f'{best} |')
+    if figures:
+        lines += ['', '## Figures', '']
+        for f in figures:
+            rel = f.relative_to(outdir).as_posix()
+            lines += [f'![{f.stem}]({rel})', '']
+    if checks:
+        lines += ['', f'## ROS 2 graph replays (tolerance {GRAPH_TOLERANCE:g})', '',
+                  '| sample | match | max abs diff | worst column | note |',
+                  '|---|---|---|---|---|']
+        for c in checks:
+            note = c.message.splitlines()[0] if c.message else ''
+            lines.append(f'| {c.index} | {"yes" if c.ok else "NO"} | {c.max_abs_diff:.3g} | '
+                         f'{c.worst_column or "—"} | {note} |')
+    lines += ['', '## Re-running one sample', '',
+              'Sample i is fixed by the design and the seed: `cartpend sweep` with the same '
+              'arguments and `--only i` recomputes it alone, and `cartpend sim '
+              f'{design.config}` with `--set NAME=value` for the values of its row in '
+              'samples.csv (and the fixed values above) gives the same run.', '']
+    return '\n'.join(lines) + '\n'
+
+
+def write_outputs(outdir: Path, design: Design, results: Sequence[SampleResult],
+                  facts: Mapping[str, Any], checks: Sequence[GraphCheck] = (), *,
+                  argv: Sequence[str] | None = None, figures: bool = True) -> dict[str, Any]:
+    """Write samples.csv, figures/, summary.md and sweep.json into ``outdir``; returns the
+    sweep.json document."""
+    from cartpend_ros.analysis.sweep_plots import write_figures
+
+    (outdir / 'samples.csv').write_text(samples_csv(design, results), encoding='utf-8')
+    figs = write_figures(design, results, outdir / 'figures') if figures else []
+    (outdir / 'summary.md').write_text(summary_md(design, results, facts, figs, checks, outdir),
+                                       encoding='utf-8')
+    doc: dict[str, Any] = {
+        'design': design.to_json(),
+        'only': facts.get('only'),
+        'run': {k: v for k, v in facts.items() if k != 'only'},
+        'failed': [{'index': r.index, 'message': r.message} for r in results if r.failed],
+        'graph_checks': [c.to_json() for c in checks],
+        'figures': [f.relative_to(outdir).as_posix() for f in figs],
+        'versions': _versions(),
+        'argv': list(argv) if argv is not None else None,
+    }
+    text = json.dumps(doc, indent=2, allow_nan=False, default=_json_default)
+    (outdir / 'sweep.json').write_text(text + '\n', encoding='utf-8')
+    return doc
+
+
+def _json_default(o: object) -> object:
+    # json writes floats (numpy's float64 too) itself; numpy's other scalars become Python
+    # ones, anything else its text.
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
