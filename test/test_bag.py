@@ -30,6 +30,7 @@ from cartpend_ros.core.errors import BagError
 from cartpend_ros.core.loop import simulate
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.experiment import dump_experiment, load_experiment
+from cartpend_ros.thirdparty import ChunkedMcapWriter
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'paper.yaml'
@@ -113,24 +114,17 @@ def write_bag(path: Path, exp: Experiment, messages: Sequence[tuple[str, bytes]]
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     writer.set_custom_data('cartpend_ros.experiment', experiment_name or exp.name)
     writer.open()
-    storage: Any = writer.storage  # type: ignore[attr-defined]
-
-    def flush() -> None:
-        if storage.chunk.bio.tell():
-            storage.close_chunk()
-
+    bag = ChunkedMcapWriter(writer, chunk_size)
     conn = writer.add_connection('/experiment', 'std_msgs/msg/String', typestore=TS)
     writer.write(conn, 0, bytes(TS.serialize_cdr(STRING(data=dump_experiment(exp)),
                                                  'std_msgs/msg/String')))
     conns = {t: writer.add_connection(t, 'rosgraph_msgs/msg/Clock' if t == '/clock'
                                       else 'sensor_msgs/msg/JointState', typestore=TS)
              for t in topics}
-    flush()
+    bag.close_chunk()
     for topic, data in messages:
         sec, nsec = struct.unpack_from('<iI', data, 4)
-        writer.write(conns[topic], sec * 10**9 + nsec, data)
-        if storage.chunk.bio.tell() >= chunk_size:
-            flush()
+        bag.write(conns[topic], sec * 10**9 + nsec, data)
     writer.close()
     return path
 

@@ -75,18 +75,31 @@ def new_run_dir(out: str | Path | None, name: str, base: str | Path = 'runs') ->
     except OSError as exc:
         msg = f'cannot create {parent}: {exc.strerror or exc}'
         raise InputError(msg) from None
-    stem = f'{utc_stamp()}-{safe_name(name)}'
+    return new_numbered_dir(parent, f'{utc_stamp()}-{safe_name(name)}')
+
+
+def new_numbered_dir(parent: Path, stem: str) -> Path:
+    """Create ``parent/stem``, or ``stem-2``, ``stem-3`` ... if taken, and return it.
+
+    Each ``mkdir`` is atomic: of several callers at once, exactly one creates a given name.
+    ``parent`` must exist.
+
+    Raises
+    ------
+    InputError
+        A directory cannot be created, or ``stem`` and every suffix up to 1000 are taken.
+    """
     for i in range(1, _MAX_SUFFIX + 1):
         path = parent / (stem if i == 1 else f'{stem}-{i}')
         try:
-            path.mkdir()  # atomic: exactly one caller creates a given name
+            path.mkdir()
         except FileExistsError:
             continue
         except OSError as exc:
             msg = f'cannot create {path}: {exc.strerror or exc}'
             raise InputError(msg) from None
         return path
-    msg = f'{parent}: more than {_MAX_SUFFIX} run directories named {stem}'
+    msg = f'{parent}: {stem} and {stem}-2 ... {stem}-{_MAX_SUFFIX} are all taken'
     raise InputError(msg)
 
 
