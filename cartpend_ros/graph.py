@@ -35,6 +35,7 @@ from typing import IO, Any
 
 from cartpend_ros.core.errors import GraphError, InputError
 from cartpend_ros.core.params import Experiment
+from cartpend_ros.progress import Progress
 
 NODES = ('recorder', 'fdi_attacker', 'ismc_controller', 'plant')  # start order
 STOP_ORDER = ('plant', 'ismc_controller', 'fdi_attacker')  # then the recorder, last
@@ -264,13 +265,13 @@ class GraphRun:
     domain_id: int = -1  # the run's ROS_DOMAIN_ID
 
 
-def _progress(step: int, n: int, dt: float, tty: bool, last: list[float]) -> None:
-    now = time.monotonic()
-    if n <= 0 or step < 0 or now - last[0] < (0.2 if tty else 5.0):
-        return
-    last[0] = now
-    msg = f'  t = {step * dt:8.2f} s of {n * dt:.2f} s ({100.0 * step / n:5.1f} %)'
-    print(('\r' + msg) if tty else msg, end='' if tty else '\n', file=sys.stderr, flush=True)
+def _progress(n: int, dt: float, tty: bool, quiet: bool) -> Progress:
+    """The supervisor's progress line: the simulated time of the step the plant reports."""
+
+    def text(step: int, total: int, elapsed_s: float) -> str:
+        return f'  t = {step * dt:8.2f} s of {total * dt:.2f} s ({100.0 * step / total:5.1f} %)'
+
+    return Progress(n, text, tty=tty, enabled=not quiet)
 
 
 def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True,
@@ -336,8 +337,8 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
 def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusListener,
                tty: bool, quiet: bool, shm: ShmTracker) -> GraphRun:
     t0 = time.monotonic()
-    last = [0.0]
     n = exp.n_steps()
+    bar = _progress(n, exp.dt, tty, quiet)
     recorder = procs['recorder']
     started = False
     while True:
@@ -363,8 +364,7 @@ def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusL
             with contextlib.suppress(subprocess.TimeoutExpired):
                 plant.popen.wait(5.0)
             return _failure(procs, plant, plant.popen.poll(), listener)
-        if not quiet:
-            _progress(listener.step, n, exp.dt, tty, last)
+        bar.show(listener.step)
         if listener.done:
             break
         if listener.step < 0 and time.monotonic() - t0 > READY_TIMEOUT_S:
