@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Iterator
-from importlib.metadata import version
 from typing import IO, TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -60,6 +59,8 @@ class ChunkedMcapWriter:
         storage = getattr(writer, 'storage', None)
         missing = [a for a in ('chunk', 'close_chunk', 'bio') if not hasattr(storage, a)]
         if storage is None or missing or not hasattr(storage.chunk, 'bio'):
+            from importlib.metadata import version
+
             what = ('no open storage' if storage is None else
                     f'a {type(storage).__name__} without {", ".join(missing) or "chunk.bio"}')
             msg = (f'rosbags {version("rosbags")}: Writer.storage is {what}; '
