@@ -35,11 +35,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cartpend_ros.core.attacks import attack_from_psi, attack_step, pack_attack  # noqa: E402
+from cartpend_ros.core.eigen import lambda_min_lanes, lambda_min_sym  # noqa: E402
 from cartpend_ros.core.ismc import (  # noqa: E402
     N_OUT,
     controller_lanes,
-    lambda_min_lanes,
-    lambda_min_sym,
     lane_scratch_rows,
     m_view,
     pack_controller,

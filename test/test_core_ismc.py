@@ -15,6 +15,9 @@ import pytest
 
 from cartpend_ros.core import attacks, model, signals
 from cartpend_ros.core.ismc import (
+    BLK_FM,
+    BLK_M,
+    BLK_W,
     N_OUT,
     O_DR,
     O_LMIN,
@@ -25,12 +28,12 @@ from cartpend_ros.core.ismc import (
     O_U,
     O_Z,
     controller_step,
-    lambda_min_newton,
-    lambda_min_sym,
     m_view,
     n_view,
     pack_controller,
     scratch_size,
+    state_block,
+    state_size,
     w_hat_view,
 )
 from cartpend_ros.core.loop import simulate
@@ -369,49 +372,26 @@ def test_gradient_law_is_corollary_2() -> None:
     assert dr > 0.0
 
 
-@pytest.mark.parametrize('n', range(1, 10))
-def test_lambda_min_sym_matches_eigvalsh(n: int) -> None:
-    rng = np.random.default_rng(n)
-    work = np.empty(n * n)
-    for _ in range(20):
-        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
-        lam = 10.0 ** rng.uniform(-3, 1, size=n)
-        M = (Q * lam) @ Q.T
-        M = 0.5 * (M + M.T)
-        want = np.linalg.eigvalsh(M)[0]
-        got = lambda_min_sym(np.ascontiguousarray(M.ravel()), n, work)
-        assert got == pytest.approx(want, rel=1e-12)
-    assert lambda_min_sym(np.zeros(n * n), n, work) == 0.0
-
-
-def test_lambda_min_sym_rank_one_like_M() -> None:
-    """Nearly rank-one matrices (as M is): the small eigenvalue to 1e-12 of ||M||."""
-    rng = np.random.default_rng(0)
-    work = np.empty(16)
-    for _ in range(20):
-        v = rng.normal(size=4)
-        M = np.outer(v, v) + 1e-6 * np.eye(4)
-        got = lambda_min_sym(M.ravel().copy(), 4, work)
-        assert got == pytest.approx(np.linalg.eigvalsh(M)[0], abs=1e-12 * np.linalg.norm(M))
-
-
-@pytest.mark.parametrize('n', range(1, 10))
-def test_lambda_min_newton_matches_eigvalsh_from_any_lower_bound(n: int) -> None:
-    rng = np.random.default_rng(100 + n)
-    work = np.empty(2 * n * n + n)
-    for _ in range(20):
-        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
-        lam = 10.0 ** rng.uniform(-6, 1, size=n)
-        M = (Q * lam) @ Q.T
-        M = np.ascontiguousarray(0.5 * (M + M.T)).ravel()
-        want = np.linalg.eigvalsh(M.reshape(n, n))[0]
-        # from 0, from just below, and from a 'bound' that is not one (rounding): Newton
-        # falls back to a start at 0
-        for lower in (0.0, 0.999 * want, 1.5 * want):
-            got = lambda_min_newton(M, n, lower, work)
-            assert got == pytest.approx(want, rel=1e-12, abs=1e-15 * np.abs(M).max())
-    # singular: the Jacobi fallback
-    assert lambda_min_newton(np.zeros(n * n), n, 0.0, work) == 0.0
+@pytest.mark.parametrize('n', [1, 4, 9])
+def test_state_blocks_tile_the_state_vector(n: int) -> None:
+    """The n-dependent blocks follow each other from S_TAIL without gap or overlap, n long
+    (n^2 for M and F^M), and the views and the initial W_hat use them."""
+    starts = [state_block(n, b) for b in range(BLK_FM + 2)]
+    lengths = np.diff(starts)
+    assert list(lengths) == [n] * BLK_M + [n * n, n * n]
+    assert starts[-1] == state_size(n)
+    W0 = tuple(0.1 * (i + 1) for i in range(n))
+    centres = tuple(float(v) for v in np.linspace(-1.0, 1.0, 4 * n))
+    setup = pack_controller(with_ctrl(PAPER, psi='rbf', rbf_centers=centres, Phi=(25.0,) * n,
+                                      W_hat0=W0))
+    cs = setup.cs0.copy()
+    assert setup.n == n
+    assert tuple(w_hat_view(cs, n)) == W0
+    assert np.count_nonzero(cs) == n  # nothing else is initialised to non-zero
+    cs[:] = np.arange(cs.shape[0])
+    assert w_hat_view(cs, n)[0] == state_block(n, BLK_W)
+    assert m_view(cs, n)[0, 0] == state_block(n, BLK_M)
+    assert m_view(cs, n).shape == (n, n)
 
 
 def _lambda_along_run(exp: Experiment, t_end: float) -> tuple[np.ndarray, np.ndarray, float]:

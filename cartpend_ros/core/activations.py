@@ -17,14 +17,14 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from cartpend_ros.core.params import n_features
+from cartpend_ros.core.params import ACTIVATIONS, n_features
 
 F64 = NDArray[np.float64]
 
-TANH = 0
-LOGISTIC = 1
-RBF = 2
-PSI_CODES = {'tanh': TANH, 'logistic': LOGISTIC, 'rbf': RBF}
+PSI_CODES = {name: code for code, name in enumerate(ACTIVATIONS)}
+TANH = PSI_CODES['tanh']
+LOGISTIC = PSI_CODES['logistic']
+RBF = PSI_CODES['rbf']
 
 
 class Activation(NamedTuple):

@@ -30,18 +30,30 @@ from numpy.typing import NDArray
 
 from cartpend_ros.core.activations import Activation, make_activation, psi_eval
 from cartpend_ros.core.errors import InputError
-from cartpend_ros.core.params import Experiment
+from cartpend_ros.core.params import ATTACK_TYPES, Experiment
+from cartpend_ros.core.signals import STREAM_ATTACK, noise_sequence
 
 F64 = NDArray[np.float64]
 
-ATTACK_CODES = {'nn': 0, 'bias': 1, 'ramp': 2, 'sine': 3, 'scale': 4, 'noise': 5, 'replay': 6,
-                'dos': 7, 'none': 8}
-A_NN, A_BIAS, A_RAMP, A_SINE, A_SCALE, A_NOISE, A_REPLAY, A_DOS, A_NONE = range(9)
+ATTACK_CODES = {name: code for code, name in enumerate(ATTACK_TYPES)}
+A_NN = ATTACK_CODES['nn']
+A_BIAS = ATTACK_CODES['bias']
+A_RAMP = ATTACK_CODES['ramp']
+A_SINE = ATTACK_CODES['sine']
+A_SCALE = ATTACK_CODES['scale']
+A_NOISE = ATTACK_CODES['noise']
+A_REPLAY = ATTACK_CODES['replay']
+A_DOS = ATTACK_CODES['dos']
+A_NONE = ATTACK_CODES['none']
 NEVER = 2**62  # k_stop of an attack that lasts to the end of the run
 
 # Packed attack parameters (ap) layout.
 (Q_TYPE, Q_KSTART, Q_KSTOP, Q_MAG, Q_FREQ, Q_DELTA, Q_SHIFT, Q_DOSZERO, Q_DT, Q_N,
  Q_W) = range(11)
+
+Q_STRUCTURAL = (Q_N,)
+"""The slots of ap that the batch loop reads from its first experiment for all of a group (the
+size of the attacker's Psi): :func:`~cartpend_ros.core.loop.simulate_batch` groups by them."""
 
 
 class AttackSetup(NamedTuple):
@@ -79,6 +91,14 @@ def pack_attack(exp: Experiment) -> AttackSetup:
     # state: [last applied force, ring buffer of `shift` commands]
     as0 = np.zeros(1 + (shift if a.type == 'replay' else 0))
     return AttackSetup(ap, act, as0)
+
+
+def attack_noise(exp: Experiment, n_steps: int) -> F64:
+    """The draws n_k (k < ``n_steps``) :func:`attack_step` needs for ``exp``: the attack's
+    noise stream for the ``noise`` attack, else none (an empty array)."""
+    if ATTACK_CODES[exp.fdi_attacker.attack.type] != A_NOISE:
+        return np.zeros(0)
+    return noise_sequence(exp.seed, STREAM_ATTACK, n_steps)
 
 
 @njit(cache=True)

@@ -1,14 +1,21 @@
 """Names of the run-table columns (interfaces.md), in order: the one definition.
 
 Kept free of numba and numpy so that the analysis side (bag reading, tables) can import it
-without loading the compiled core.
+without loading the compiled core. The ``COL_*`` and ``EXTRA_*`` integers are the positions of
+the columns in a row of :func:`table_columns`, computed from the names: the compiled loop writes
+its rows with them, so a column moved or added here moves in the loop's rows too.
 """
 
 from __future__ import annotations
 
+STATE_COLUMNS: tuple[str, ...] = ('x', 'theta', 'x_dot', 'theta_dot')
+"""The plant state x_k, in the order of the state vector (:mod:`cartpend_ros.core.model`)."""
+
+REFERENCE_COLUMNS: tuple[str, ...] = ('x_ref', 'theta_ref', 'x_dot_ref', 'theta_dot_ref')
+"""The reference-model state r_k, in the same order."""
+
 BASE_COLUMNS: tuple[str, ...] = (
-    't', 'x', 'theta', 'x_dot', 'theta_dot',
-    'x_ref', 'theta_ref', 'x_dot_ref', 'theta_dot_ref',
+    't', *STATE_COLUMNS, *REFERENCE_COLUMNS,
     'effort_cmd', 'effort', 'attack', 'sliding_surface',
 )
 """The base columns, before ``w_hat_1 ... w_hat_n``."""
@@ -33,3 +40,23 @@ REALTIME_COLUMNS: tuple[str, ...] = (
 def table_columns(n: int) -> tuple[str, ...]:
     """Run-table column names of a simulated or lockstep run with n weights."""
     return BASE_COLUMNS + tuple(f'w_hat_{i + 1}' for i in range(n)) + SIM_EXTRA_COLUMNS
+
+
+# Positions in a row of table_columns(n): base columns directly, the weights from COL_W_HAT,
+# the columns after them at COL_W_HAT + n + EXTRA_*; a row has COL_W_HAT + n + N_EXTRA columns.
+COL_T = BASE_COLUMNS.index('t')
+COL_STATE = tuple(BASE_COLUMNS.index(c) for c in STATE_COLUMNS)
+COL_REFERENCE = tuple(BASE_COLUMNS.index(c) for c in REFERENCE_COLUMNS)
+COL_EFFORT_CMD = BASE_COLUMNS.index('effort_cmd')
+COL_EFFORT = BASE_COLUMNS.index('effort')
+COL_ATTACK = BASE_COLUMNS.index('attack')
+COL_SLIDING_SURFACE = BASE_COLUMNS.index('sliding_surface')
+COL_W_HAT = len(BASE_COLUMNS)
+EXTRA_REFERENCE_INPUT = SIM_EXTRA_COLUMNS.index('reference_input')
+EXTRA_ATTACK_ACTIVE = SIM_EXTRA_COLUMNS.index('attack_active')
+EXTRA_DELTA_R_HAT = SIM_EXTRA_COLUMNS.index('delta_r_hat')
+EXTRA_LAMBDA_MIN = SIM_EXTRA_COLUMNS.index('lambda_min_M')
+EXTRA_TAU_1 = SIM_EXTRA_COLUMNS.index('tau_1')
+EXTRA_TAU_2 = SIM_EXTRA_COLUMNS.index('tau_2')
+EXTRA_TAU_3 = SIM_EXTRA_COLUMNS.index('tau_3')
+N_EXTRA = len(SIM_EXTRA_COLUMNS)

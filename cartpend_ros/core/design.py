@@ -254,8 +254,7 @@ def design_gain(
     Pb = _value(P_bar.value, (n, n), 'P_bar')
     Pb = 0.5 * (Pb + Pb.T)
     Qv = _value(Q.value, (1, n), 'Q').ravel()
-    C = _check(a, b, Pb, Qv, mu, gain_bound, used)
-    poles = closed_loop_poles(a, b, C)
+    C, poles = _check(a, b, Pb, Qv, mu, gain_bound, used)
     P = np.linalg.inv(Pb)
     P = 0.5 * (P + P.T)
     for arr in (C, P, Pb, poles, row):
@@ -265,8 +264,9 @@ def design_gain(
 
 
 def _check(a: F64, b: F64, Pb: F64, Qv: F64, mu: float, gain_bound: float | None,
-           solver: str) -> F64:
-    """C = Q P_bar^-1 (56), after checking the solver's answer in numpy; raises DesignError."""
+           solver: str) -> tuple[F64, C128]:
+    """C = Q P_bar^-1 (56) and the poles of A + BC, after checking the solver's answer in
+    numpy; raises DesignError."""
     where = f' ({solver} solution, decay {mu:g})'
     if not (np.all(np.isfinite(Pb)) and np.all(np.isfinite(Qv))):
         raise DesignError('the LMI solution has non-finite entries' + where)
@@ -288,7 +288,8 @@ def _check(a: F64, b: F64, Pb: F64, Qv: F64, mu: float, gain_bound: float | None
         msg = (f'inaccurate solution: the left side of (55) has eigenvalue {lam:.3g}, the '
                f'solver claimed <= {-_EPS:g}')
         raise DesignError(msg + where)
-    re_max = float(np.max(np.linalg.eigvals(Acl).real))
+    poles = closed_loop_poles(a, b, C)
+    re_max = float(np.max(poles.real))
     tol = 1.0e-6 * max(1.0, mu)
     if re_max > -mu + tol or not np.isfinite(re_max):
         msg = f'a pole of A + BC has real part {re_max:.6g} > -decay = {-mu if mu else 0.0:g}'
@@ -297,7 +298,7 @@ def _check(a: F64, b: F64, Pb: F64, Qv: F64, mu: float, gain_bound: float | None
     if gain_bound is not None and norm_C > gain_bound * (1.0 + 1.0e-6):
         msg = f'||C|| = {norm_C:.6g} exceeds the gain bound {gain_bound:g}'
         raise DesignError(msg + where)
-    return C.astype(np.float64)
+    return C.astype(np.float64), poles
 
 
 def _infeasible(mu: float, gain_bound: float | None, detail: str) -> str:

@@ -1,8 +1,9 @@
 """Adaptive integral sliding-mode controller with the filtered weight estimator (Section 3).
 
-One compiled step, :func:`controller_step`, advances the controller from t_(k-1) to t_k exactly
-as model.md section 6 prescribes and computes u_k; the offline loop, the batch loop and the
-``ismc_controller`` node all call it. Equations (paper numbering):
+One compiled step, :func:`controller_lanes`, advances controllers from t_(k-1) to t_k exactly
+as model.md section 6 prescribes and computes u_k: the offline and batch loops call it for their
+lanes, the ``ismc_controller`` node through :func:`controller_step` (one lane). Equations (paper
+numbering):
 
 - sliding surface (26): S = L e - L e(t0) - L I, I = integral of (A + B C) e;
 - control (25), (29), (30): u = tau_1 + tau_2 + tau_3, tau_1 = C e, tau_2 = -Psi(e) W_hat,
@@ -23,7 +24,8 @@ exact hold for tau_f, and the trapezoid rule for I, M, N, W_hat and delta_r_hat 
 are linear in the unknown, so the implicit step is a small linear solve). ``euler`` replaces
 every update by forward Euler, to study a naive digital implementation.
 
-All quantities are in error coordinates: u excludes the feed-forward T (tau_cmd = T + u).
+All quantities are in error coordinates: u excludes the feed-forward T (tau_cmd = T + u). The
+excitation level lambda_min(M) is computed by :mod:`cartpend_ros.core.eigen`.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from cartpend_ros.core.activations import Activation, make_activation, psi_eval
+from cartpend_ros.core.eigen import jacobi_scratch_size, lambda_min_lanes, newton_scratch_rows
 from cartpend_ros.core.model import error_system
 from cartpend_ros.core.params import Experiment, n_features
 
@@ -45,25 +48,44 @@ P_L, P_C, P_A, P_B, P_ABC = 0, 4, 8, 24, 28
 (P_LB, P_C1, P_C2, P_XI, P_CHI, P_ETA, P_BETA, P_R, P_ALPHA, P_SF, P_COMP, P_FF, P_ADAPT,
  P_EULER, P_DT, P_BTB, P_N, P_RHO, P_TA, P_TB, P_PHI) = range(44, 65)
 
-# Controller state vector (cs) layout; the n-dependent blocks follow at S_TAIL.
+P_STRUCTURAL = (P_N, P_EULER, P_SF, P_COMP, P_ADAPT)
+"""The slots of cp that :func:`controller_lanes` reads from its first lane for every lane (the
+feature count and the variant flags): the lanes of one call must agree on them, and
+:func:`~cartpend_ros.core.loop.simulate_batch` groups experiments by them."""
+
+# Controller state vector (cs) layout: the fixed slots S_*, then from S_TAIL the blocks that
+# depend on n, in this order: BLK_PSI_PREV Psi(e_(k-1)) (n), BLK_PSIF psi_f (n), BLK_N N (n),
+# BLK_FW f_(k-1) the right side of (24) (n), BLK_W W_hat (n), BLK_FN F^N_(k-1) (n), BLK_M M
+# (n x n, row-major), BLK_FM F^M_(k-1) (n x n); :func:`state_block` says where each begins.
 S_EPREV, S_EF, S_E0, S_TAUF, S_I = 0, 4, 8, 12, 13
 S_DR, S_UPREV, S_GPREV, S_K, S_LAM = 17, 18, 19, 20, 21
 S_TAIL = 22
+BLK_PSI_PREV, BLK_PSIF, BLK_N, BLK_FW, BLK_W, BLK_FN, BLK_M, BLK_FM = range(8)
 
 # Output vector layout.
 O_U, O_TAU1, O_TAU2, O_TAU3, O_S, O_Z, O_DR, O_LMIN = range(8)
+N_OUT = O_LMIN + 1
+
 SC_PSI = 0  # first scratch row of controller_lanes: Psi(e_k) of the step, (n, nb)
-N_OUT = 8
+
+
+@njit(cache=True)
+def state_block(n: int, block: int) -> int:
+    """Index of the first entry of ``block`` (``BLK_W``, ``BLK_M`` ...) in the controller state
+    vector for n features; ``state_block(n, BLK_FM + 1)`` is the length of the vector."""
+    if block <= BLK_M:
+        return S_TAIL + block * n
+    return S_TAIL + BLK_M * n + (block - BLK_M) * n * n
 
 
 def state_size(n: int) -> int:
     """Length of the controller state vector for n features."""
-    return S_TAIL + 6 * n + 2 * n * n
+    return int(state_block(n, BLK_FM + 1))
 
 
 class ControllerSetup(NamedTuple):
     """Everything :func:`controller_step` needs besides the state: packed parameters ``cp``,
-    the controller's activation, the initial state ``cs0`` and the scratch size."""
+    the controller's activation, the initial state ``cs0`` and the feature count ``n``."""
 
     cp: F64
     act: Activation
@@ -109,199 +131,9 @@ def pack_controller(exp: Experiment) -> ControllerSetup:
     cp[P_TB] = h / (1.0 + h)
     cp[P_PHI:P_PHI + n] = c.Phi
     cs0 = np.zeros(state_size(n))
-    o = S_TAIL + 4 * n  # W_hat block, see _blocks
-    cs0[o:o + n] = c.W_hat0
+    w_hat_view(cs0, n)[:] = c.W_hat0
     act = make_activation(c.psi, c.rbf_centers, c.rbf_width)
     return ControllerSetup(cp, act, cs0, n)
-
-
-@njit(cache=True)
-def lambda_min_sym(M: F64, n: int, work: F64) -> float:
-    """Smallest eigenvalue of the symmetric n x n matrix ``M`` (flat, row-major).
-
-    Cyclic Jacobi rotations on a copy in ``work`` (n*n), compiled and allocation-free so the
-    excitation level lambda_min(M) can be reported at every step.
-    """
-    for i in range(n * n):
-        work[i] = M[i]
-    scale = 0.0
-    for i in range(n * n):
-        scale += work[i] * work[i]
-    if scale == 0.0:
-        return 0.0
-    for _ in range(60):
-        off = 0.0
-        for p in range(n):
-            for q in range(p + 1, n):
-                off += work[p * n + q] * work[p * n + q]
-        if off <= 1e-32 * scale:
-            break
-        for p in range(n):
-            for q in range(p + 1, n):
-                apq = work[p * n + q]
-                if apq == 0.0:
-                    continue
-                app = work[p * n + p]
-                aqq = work[q * n + q]
-                theta = (aqq - app) / (2.0 * apq)
-                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                c = 1.0 / np.sqrt(t * t + 1.0)
-                s = t * c
-                for r in range(n):
-                    arp = work[r * n + p]
-                    arq = work[r * n + q]
-                    work[r * n + p] = c * arp - s * arq
-                    work[r * n + q] = s * arp + c * arq
-                for r in range(n):
-                    apr = work[p * n + r]
-                    aqr = work[q * n + r]
-                    work[p * n + r] = c * apr - s * aqr
-                    work[q * n + r] = s * apr + c * aqr
-    m = work[0]
-    for i in range(1, n):
-        if work[i * n + i] < m:
-            m = work[i * n + i]
-    return float(m)
-
-
-@njit(cache=True, error_model='numpy')
-def _inverse_trace_lanes(MS: F64, o_M: int, n: int, LAM: F64, W: F64, TR: F64) -> None:
-    """TR[b] = tr((M_b - LAM[b] I)^-1) for every lane b, from an LDL^T factorization of the
-    lower triangle of M_b (rows o_M ... of MS, n x n row-major, lanes last) in W (n^2 + n + 1,
-    nb); TR[b] = -1 where M_b - LAM[b] I is not positive definite."""
-    nb = LAM.shape[0]
-    col = n * n
-    acc = n * n + n
-    for b in range(nb):
-        TR[b] = 0.0
-    for i in range(n):
-        for j in range(i + 1):
-            for b in range(nb):
-                W[i * n + j, b] = MS[o_M + i * n + j, b]
-        for b in range(nb):
-            W[i * n + i, b] -= LAM[b]
-    # LDL^T in place: unit lower L below the diagonal, D on it; TR < 0 marks a d <= 0
-    for j in range(n):
-        for b in range(nb):
-            W[acc, b] = W[j * n + j, b]
-        for k in range(j):
-            for b in range(nb):
-                W[acc, b] -= W[j * n + k, b] * W[j * n + k, b] * W[k * n + k, b]
-        for b in range(nb):
-            d = W[acc, b]
-            if not d > 0.0:
-                TR[b] = -1.0
-            W[j * n + j, b] = d
-        for i in range(j + 1, n):
-            for b in range(nb):
-                W[acc, b] = W[i * n + j, b]
-            for k in range(j):
-                for b in range(nb):
-                    W[acc, b] -= W[i * n + k, b] * W[j * n + k, b] * W[k * n + k, b]
-            for b in range(nb):
-                W[i * n + j, b] = W[acc, b] / W[j * n + j, b]
-    # tr(A^-1) = sum_j sum_i (L^-1)_ij^2 / d_i, one column of L^-1 at a time
-    for j in range(n):
-        for i in range(j + 1, n):
-            for b in range(nb):
-                W[col + i, b] = -W[i * n + j, b]
-            for k in range(j + 1, i):
-                for b in range(nb):
-                    W[col + i, b] -= W[i * n + k, b] * W[col + k, b]
-        for b in range(nb):
-            W[acc, b] = 1.0 / W[j * n + j, b]
-        for i in range(j + 1, n):
-            for b in range(nb):
-                W[acc, b] += W[col + i, b] * W[col + i, b] / W[i * n + i, b]
-        for b in range(nb):
-            if TR[b] >= 0.0:
-                TR[b] += W[acc, b]
-
-
-@njit(cache=True, error_model='numpy')
-def lambda_min_lanes(MS: F64, o_M: int, n: int, LOWER: F64, OUT: F64, W: F64, JW: F64
-                     ) -> None:
-    """Smallest eigenvalue of the symmetric positive semi-definite M_b of every lane (rows
-    o_M ... of MS, lanes last) into OUT (nb,), by Newton's method on det(M - lam I) from a
-    lower bound LOWER[b] <= lambda_min(M_b).
-
-    From below, lam <- lam + 1 / tr((M - lam I)^-1) increases monotonically to lambda_min
-    (every step is shorter than the distance to it), quadratically once close. The controller
-    passes the previous step's value times the factor by which (17) can at most shrink M in
-    one step, a guaranteed lower bound a few parts in 10^4 below, so two or three steps
-    suffice. If M - LOWER I is not positive definite (rounding), Newton starts at 0; if M
-    itself is not (singular M, the first steps), cyclic Jacobi (:func:`lambda_min_sym`) on JW
-    (2 n^2) answers. The lanes iterate together, each exactly as it would alone (a finished
-    lane is no longer updated). W: (n^2 + n + 6, nb) scratch.
-    """
-    nb = LOWER.shape[0]
-    base = n * n + n + 1
-    LAM = W[base]
-    TR = W[base + 1]
-    NXT = W[base + 2]
-    T2 = W[base + 3]
-    ST = W[base + 4]  # 0: iterating, 1: done
-    for b in range(nb):
-        LAM[b] = LOWER[b] if LOWER[b] > 0.0 else 0.0
-    _inverse_trace_lanes(MS, o_M, n, LAM, W, TR)
-    again = False
-    for b in range(nb):
-        if TR[b] < 0.0 and LAM[b] > 0.0:
-            again = True
-    if again:
-        for b in range(nb):
-            NXT[b] = 0.0 if (TR[b] < 0.0 and LAM[b] > 0.0) else LAM[b]
-        _inverse_trace_lanes(MS, o_M, n, NXT, W, T2)
-        for b in range(nb):
-            if TR[b] < 0.0 and LAM[b] > 0.0:
-                LAM[b] = 0.0
-                TR[b] = T2[b]
-    nn = n * n
-    for b in range(nb):
-        ST[b] = 0.0
-        if TR[b] < 0.0:
-            for i in range(nn):
-                JW[i] = MS[o_M + i, b]
-            OUT[b] = lambda_min_sym(JW[:nn], n, JW[nn:])
-            ST[b] = 1.0
-    for _ in range(100):
-        running = False
-        for b in range(nb):
-            NXT[b] = LAM[b]
-            if ST[b] == 0.0:
-                nxt = LAM[b] + 1.0 / TR[b]
-                if nxt - LAM[b] <= 1e-15 * nxt:
-                    OUT[b] = nxt
-                    ST[b] = 1.0
-                else:
-                    NXT[b] = nxt
-                    running = True
-        if not running:
-            break
-        _inverse_trace_lanes(MS, o_M, n, NXT, W, T2)
-        for b in range(nb):
-            if ST[b] == 0.0:
-                if T2[b] < 0.0:  # rounding put nxt at or past lambda_min: as close as it gets
-                    OUT[b] = NXT[b]
-                    ST[b] = 1.0
-                else:
-                    LAM[b] = NXT[b]
-                    TR[b] = T2[b]
-    for b in range(nb):
-        if ST[b] == 0.0:
-            OUT[b] = LAM[b]
-
-
-@njit(cache=True)
-def lambda_min_newton(M: F64, n: int, lower: float, work: F64) -> float:
-    """:func:`lambda_min_lanes` of one flat n x n matrix ``M``; ``work`` is unused space the
-    size of 2 n^2 (kept for the callers' layout)."""
-    nn = n * n
-    MS = M[:nn].copy().reshape((nn, 1))
-    out = np.empty(1)
-    lambda_min_lanes(MS, 0, n, np.full(1, lower), out, np.empty((nn + n + 6, 1)),
-                     np.empty(2 * nn))
-    return float(out[0])
 
 
 @njit(cache=True, error_model='numpy')
@@ -321,15 +153,15 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
     E : (4, nb) tracking errors e_k = [x - x_d, theta - theta_d, x_dot - x_dot_d,
         theta_dot - theta_dot_d].
     CP : (P_PHI + n, nb) packed parameters (:func:`pack_controller`), one column per lane; the
-        variant flags (state feedback, compensation, adaptive switching, discretization) and
-        n must be the same in every lane.
+        slots :data:`P_STRUCTURAL` (n and the variant flags) are read from the first lane and
+        must be the same in every lane.
     kind, CENT, WIDTH : the activation Psi: its kind, (nb, n, 4) centres and (nb,) widths.
     CS : (state_size(n), nb) states, updated in place.
     SC : (lane_scratch_rows(n), nb) scratch.
     OUT : (N_OUT, nb) outputs [u, tau_1, tau_2, tau_3, S, z, delta_r_hat, lambda_min(M)] (N,
         except S, z in the units of L e and lambda_min in those of M).
-    LW : (3 n^2,) scratch for lambda_min (its Jacobi fallback).
-    with_lambda : compute lambda_min(M_k) (else OUT[7] is left NaN).
+    LW : (jacobi_scratch_size(n),) scratch for lambda_min (its Jacobi fallback).
+    with_lambda : compute lambda_min(M_k) (else OUT[O_LMIN] is NaN).
     """
     nb = E.shape[1]
     n = int(CP[P_N, 0])
@@ -337,24 +169,16 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
     sf = CP[P_SF, 0] != 0.0
     comp = CP[P_COMP, 0] != 0.0
     adapt = CP[P_ADAPT, 0] != 0.0
-    # n-dependent blocks of the state
-    o_psi_prev = S_TAIL
-    o_psif = o_psi_prev + n
-    o_N = o_psif + n
-    o_fw = o_N + n
-    o_W = o_fw + n
-    o_FN = o_W + n
-    o_M = o_FN + n
-    o_FM = o_M + n * n
-    # scratch rows
+    o_psi_prev = state_block(n, BLK_PSI_PREV)
+    o_psif = state_block(n, BLK_PSIF)
+    o_N = state_block(n, BLK_N)
+    o_fw = state_block(n, BLK_FW)
+    o_W = state_block(n, BLK_W)
+    o_FN = state_block(n, BLK_FN)
+    o_M = state_block(n, BLK_M)
+    o_FM = state_block(n, BLK_FM)
     c_psi = SC_PSI
-    c_FN = n
-    c_rhs = 2 * n
-    c_v = 3 * n
-    c_FM = 3 * n + 4
-    c_A = 3 * n + 4 + n * n
-    c_btv = 3 * n + 4 + 2 * n * n
-    c_S = c_btv + 1
+    c_FN, c_rhs, c_v, c_FM, c_A, c_btv, c_S, c_low, c_lam = _scratch_rows(n)
 
     for b in range(nb):
         psi_eval(kind, CENT[b], WIDTH[b], E[:, b], SC[c_psi:c_psi + n, b])
@@ -576,13 +400,13 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
         for b in range(nb):
             CS[o_psi_prev + i, b] = SC[c_psi + i, b]
     if with_lambda and k > 0:
-        # (17) shrinks M by at most this factor per step: a lower bound for Newton
-        c_low = c_S + 1
+        # (17) shrinks M by at most the factor g per step, so g lambda_min(M_(k-1)) is a lower
+        # bound for Newton (1 - 1e-9: a margin for the rounding of M)
         for b in range(nb):
             hc = 0.5 * CP[P_CHI, b] * CP[P_DT, b]
             g = (1.0 - 2.0 * hc) if euler else (1.0 - hc) / (1.0 + hc)
             SC[c_low, b] = g * (1.0 - 1e-9) * CS[S_LAM, b]
-        lambda_min_lanes(CS, o_M, n, SC[c_low], OUT[O_LMIN], SC[c_low + 1:], LW)
+        lambda_min_lanes(CS, o_M, n, SC[c_low], OUT[O_LMIN], SC[c_lam:], LW)
         for b in range(nb):
             CS[S_LAM, b] = OUT[O_LMIN, b]
     elif with_lambda:
@@ -602,7 +426,7 @@ def controller_step(k: int, e: F64, cp: F64, kind: int, centers: F64, width: flo
 
     ``cp`` packed parameters (:func:`pack_controller`), ``kind, centers, width`` the
     activation, ``cs`` the state (:func:`state_size`, updated in place), ``scratch`` at least
-    :func:`scratch_size` floats, ``out`` (8,) the outputs of :func:`controller_lanes`.
+    :func:`scratch_size` floats, ``out`` (N_OUT,) the outputs of :func:`controller_lanes`.
     """
     n = int(cp[P_N])
     ns = cs.shape[0]
@@ -611,35 +435,53 @@ def controller_step(k: int, e: F64, cp: F64, kind: int, centers: F64, width: flo
     width1 = np.full(1, width)
     controller_lanes(k, e.reshape((4, 1)), cp.reshape((cp.shape[0], 1)), kind, cent, width1,
                      cs.reshape((ns, 1)), scratch[:nsc].reshape((nsc, 1)),
-                     out.reshape((out.shape[0], 1)), scratch[nsc:nsc + 3 * n * n],
+                     out.reshape((out.shape[0], 1)), scratch[nsc:nsc + jacobi_scratch_size(n)],
                      with_lambda)
+
+
+@njit(cache=True)
+def _scratch_rows(n: int) -> tuple[int, int, int, int, int, int, int, int, int]:
+    """First rows of the blocks of the scratch ``SC`` of :func:`controller_lanes`, after
+    Psi(e_k) (n rows at SC_PSI): F^N_k (n), the right side of the W_hat solve (n), v (4),
+    F^M_k (n^2), the matrix of the W_hat solve (n^2), B^T v, S_k and Newton's lower bound (one
+    row each), then the scratch of lambda_min_lanes (newton_scratch_rows(n))."""
+    c_FN = SC_PSI + n
+    c_rhs = c_FN + n
+    c_v = c_rhs + n
+    c_FM = c_v + 4
+    c_A = c_FM + n * n
+    c_btv = c_A + n * n
+    c_S = c_btv + 1
+    c_low = c_S + 1
+    c_lam = c_low + 1
+    return c_FN, c_rhs, c_v, c_FM, c_A, c_btv, c_S, c_low, c_lam
 
 
 @njit(cache=True)
 def lane_scratch_rows(n: int) -> int:
     """Rows of the scratch ``SC`` of :func:`controller_lanes` (one column per lane)."""
-    return 3 * n + 4 + 2 * n * n + 3 + (n * n + n + 6)
+    return _scratch_rows(n)[-1] + newton_scratch_rows(n)
 
 
 @njit(cache=True)
 def scratch_size(n: int) -> int:
     """Length of the scratch array :func:`controller_step` needs (one lane and lambda_min)."""
-    return lane_scratch_rows(n) + 3 * n * n
+    return lane_scratch_rows(n) + jacobi_scratch_size(n)
 
 
 def w_hat_view(cs: F64, n: int) -> F64:
     """The W_hat block (n,) of a controller state vector (a view)."""
-    o = S_TAIL + 4 * n
+    o = int(state_block(n, BLK_W))
     return cs[o:o + n]
 
 
 def m_view(cs: F64, n: int) -> F64:
     """The M block (n, n) of a controller state vector (a view)."""
-    o = S_TAIL + 6 * n
+    o = int(state_block(n, BLK_M))
     return cs[o:o + n * n].reshape(n, n)
 
 
 def n_view(cs: F64, n: int) -> F64:
     """The N block (n,) of a controller state vector (a view)."""
-    o = S_TAIL + 2 * n
+    o = int(state_block(n, BLK_N))
     return cs[o:o + n]

@@ -30,15 +30,35 @@ from numba import njit, prange
 from numpy.typing import NDArray
 
 from cartpend_ros.core.attacks import (
-    A_NOISE,
-    ATTACK_CODES,
     Q_N,
+    Q_STRUCTURAL,
     attack_from_psi,
+    attack_noise,
     attack_step,
     pack_attack,
 )
-from cartpend_ros.core.columns import table_columns
+from cartpend_ros.core.columns import (
+    COL_ATTACK,
+    COL_EFFORT,
+    COL_EFFORT_CMD,
+    COL_REFERENCE,
+    COL_SLIDING_SURFACE,
+    COL_STATE,
+    COL_T,
+    COL_W_HAT,
+    EXTRA_ATTACK_ACTIVE,
+    EXTRA_DELTA_R_HAT,
+    EXTRA_LAMBDA_MIN,
+    EXTRA_REFERENCE_INPUT,
+    EXTRA_TAU_1,
+    EXTRA_TAU_2,
+    EXTRA_TAU_3,
+    N_EXTRA,
+    table_columns,
+)
+from cartpend_ros.core.eigen import jacobi_scratch_size
 from cartpend_ros.core.ismc import (
+    BLK_W,
     N_OUT,
     O_DR,
     O_LMIN,
@@ -47,32 +67,27 @@ from cartpend_ros.core.ismc import (
     O_TAU2,
     O_TAU3,
     O_U,
-    P_ADAPT,
-    P_COMP,
-    P_EULER,
     P_FF,
     P_N,
-    P_SF,
-    S_TAIL,
+    P_STRUCTURAL,
     SC_PSI,
     controller_lanes,
     lane_scratch_rows,
     pack_controller,
+    state_block,
 )
 from cartpend_ros.core.model import LINEAR, MODEL_CODES, plant_coefficients, rk4_lanes
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.signals import (
-    DIST_NOISE,
-    STREAM_ATTACK,
-    STREAM_DISTURBANCE,
     disturbance,
-    noise_sequence,
+    disturbance_noise,
     pack_disturbance,
     pack_reference,
     reference_input,
 )
 
 F64 = NDArray[np.float64]
+
 
 @dataclass
 class SimResult:
@@ -98,23 +113,24 @@ LANES = 32  # experiments a thread steps together (controller_lanes vectorizes a
 
 
 @njit(cache=True)
-def _run_lanes(n_steps: int, dt_ns: int, model: int, PC: F64, substeps: int, DP: F64,
-               NC: F64, RP: F64, X0: F64, CP: F64, ckind: int, CCENT: F64, CWIDTH: F64,
-               CS: F64, AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64,
-               NA: F64, ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool,
-               sel: NDArray[np.int64], OUT: F64, FAILED: NDArray[np.int64]) -> None:
+def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, PC: F64,
+               DP: F64, NC: F64, RP: F64, X0: F64, CP: F64, CCENT: F64, CWIDTH: F64, CS: F64,
+               AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64, NA: F64,
+               ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
+               OUT: F64, FAILED: NDArray[np.int64]) -> None:
     """Run the experiments (lanes) b = 0 ... nb-1 side by side, step by step; write the
     selected columns ``sel`` of each row into OUT[b] (n_steps, len(sel)).
 
-    Per-experiment arrays have the experiment on their first axis, except ``CP`` and ``CS``
-    (lanes last, as :func:`~cartpend_ros.core.ismc.controller_lanes` wants them). FAILED[b]
-    receives -1, or the first step whose state or force is not finite (rows from there on
-    NaN; the lane stops, the others go on).
+    The arguments before ``PC`` hold for every lane; so do the slots ``P_STRUCTURAL`` of CP
+    and ``Q_STRUCTURAL`` of AP, read from the first lane. Per-experiment arrays have the
+    experiment on their first axis, except ``CP`` and ``CS`` (lanes last, as
+    :func:`~cartpend_ros.core.ismc.controller_lanes` wants them). FAILED[b] receives -1, or
+    the first step whose state or force is not finite (rows from there on NaN; the lane
+    stops, the others go on).
     """
     nb = X0.shape[0]
     n = int(CP[P_N, 0])
-    ncol = 13 + n + 7
-    row = np.empty(ncol)
+    row = np.empty(COL_W_HAT + n + N_EXTRA)
     X = np.ascontiguousarray(X0.T)  # (4, nb): lanes last, as rk4_lanes wants them
     R = np.zeros((4, nb))
     PCT = np.ascontiguousarray(PC.T)
@@ -127,14 +143,15 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, PC: F64, substeps: int, DP:
     TT = np.zeros(nb)
     ZERO = np.zeros(nb)
     SC = np.empty((lane_scratch_rows(n), nb))
-    LW = np.empty(3 * n * n)
+    LW = np.empty(jacobi_scratch_size(n))
     COUT = np.empty((N_OUT, nb))
     aout = np.empty(2)
     apsi = np.empty(max(int(AP[0, Q_N]), 1))
     dt = dt_ns / 1e9
     na = NA.shape[1]
     nd = ND.shape[1]
-    o = S_TAIL + 4 * n  # the W_hat block of the controller state
+    o_w = state_block(n, BLK_W)
+    c_x = COL_W_HAT + n  # the columns after the weights
     for b in range(nb):
         FAILED[b] = -1
     for k in range(n_steps):
@@ -161,24 +178,23 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, PC: F64, substeps: int, DP:
                             apsi, aout)
             tau = tau_cmd + aout[0]
             wd = disturbance(DP[b], t, e[0], ND[b, k] if k < nd else 0.0)
-            row[0] = t
+            row[COL_T] = t
             for i in range(4):
-                row[1 + i] = X[i, b]
-                row[5 + i] = R[i, b]
-            row[9] = tau_cmd
-            row[10] = tau
-            row[11] = aout[0]
-            row[12] = COUT[O_S, b]
+                row[COL_STATE[i]] = X[i, b]
+                row[COL_REFERENCE[i]] = R[i, b]
+            row[COL_EFFORT_CMD] = tau_cmd
+            row[COL_EFFORT] = tau
+            row[COL_ATTACK] = aout[0]
+            row[COL_SLIDING_SURFACE] = COUT[O_S, b]
             for i in range(n):
-                row[13 + i] = CS[o + i, b]
-            c = 13 + n
-            row[c] = T
-            row[c + 1] = aout[1]
-            row[c + 2] = COUT[O_DR, b]
-            row[c + 3] = COUT[O_LMIN, b]
-            row[c + 4] = COUT[O_TAU1, b]
-            row[c + 5] = COUT[O_TAU2, b]
-            row[c + 6] = COUT[O_TAU3, b]
+                row[COL_W_HAT + i] = CS[o_w + i, b]
+            row[c_x + EXTRA_REFERENCE_INPUT] = T
+            row[c_x + EXTRA_ATTACK_ACTIVE] = aout[1]
+            row[c_x + EXTRA_DELTA_R_HAT] = COUT[O_DR, b]
+            row[c_x + EXTRA_LAMBDA_MIN] = COUT[O_LMIN, b]
+            row[c_x + EXTRA_TAU_1] = COUT[O_TAU1, b]
+            row[c_x + EXTRA_TAU_2] = COUT[O_TAU2, b]
+            row[c_x + EXTRA_TAU_3] = COUT[O_TAU3, b]
             if not np.isfinite(tau) or not np.isfinite(COUT[O_S, b]):
                 FAILED[b] = k
                 continue
@@ -204,25 +220,36 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, PC: F64, substeps: int, DP:
 
 
 @njit(cache=True, parallel=True)
-def _run_many(n_steps: int, dt_ns: int, model: int, PC: F64, substeps: int, DP: F64, NC: F64,
-              RP: F64, X0: F64, CP: F64, ckind: int, CCENT: F64, cwidth: F64, CS: F64,
-              AP: F64, akind: NDArray[np.int64], ACENT: F64, awidth: F64, AST: F64,
-              NA: F64, ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool,
-              sel: NDArray[np.int64], OUT: F64, FAILED: NDArray[np.int64], lanes: int) -> None:
+def _run_many(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, PC: F64,
+              DP: F64, NC: F64, RP: F64, X0: F64, CP: F64, CCENT: F64, CWIDTH: F64, CS: F64,
+              AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64, NA: F64,
+              ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
+              OUT: F64, FAILED: NDArray[np.int64], lanes: int) -> None:
     n_exp = PC.shape[0]
     n_tiles = (n_exp + lanes - 1) // lanes
     for tile in prange(n_tiles):
         b0 = tile * lanes
         b1 = min(b0 + lanes, n_exp)
-        _run_lanes(n_steps, dt_ns, model, PC[b0:b1], substeps, DP[b0:b1], NC[b0:b1],
-                   RP[b0:b1], X0[b0:b1], np.ascontiguousarray(CP[b0:b1].T), ckind,
-                   CCENT[b0:b1], cwidth[b0:b1], np.ascontiguousarray(CS[b0:b1].T), AP[b0:b1],
-                   akind[b0:b1], ACENT[b0:b1], awidth[b0:b1], AST[b0:b1], NA[b0:b1],
-                   ND[b0:b1], SAMEPSI[b0:b1], with_lambda, sel, OUT[b0:b1], FAILED[b0:b1])
+        _run_lanes(n_steps, dt_ns, model, substeps, ckind, PC[b0:b1], DP[b0:b1], NC[b0:b1],
+                   RP[b0:b1], X0[b0:b1], np.ascontiguousarray(CP[b0:b1].T), CCENT[b0:b1],
+                   CWIDTH[b0:b1], np.ascontiguousarray(CS[b0:b1].T), AP[b0:b1], akind[b0:b1],
+                   ACENT[b0:b1], AWIDTH[b0:b1], AST[b0:b1], NA[b0:b1], ND[b0:b1],
+                   SAMEPSI[b0:b1], with_lambda, sel, OUT[b0:b1], FAILED[b0:b1])
+
+
+# The per-experiment arrays and scalars of _Prepared that _run_many takes, each stacked along a
+# leading batch axis for a group (so their shapes are part of the group's key).
+_ARRAYS = ('pc', 'dp', 'nc', 'rp', 'x0', 'cp', 'ccent', 'cwidth', 'cs', 'ap', 'akind', 'acent',
+           'awidth', 'ast', 'na', 'nd', 'same_psi')
 
 
 class _Prepared:
-    """Packed arrays of one experiment, and the key of the batch group it can join."""
+    """Packed arrays of one experiment, and the key of the batch group it can join.
+
+    ``group`` holds the arguments of :func:`_run_many` that apply to a whole group; the key is
+    those, the slots of the packed parameters the kernel reads from the first experiment only
+    (``P_STRUCTURAL``, ``Q_STRUCTURAL``) and the shapes of the arrays stacked for the group.
+    """
 
     def __init__(self, exp: Experiment, n_steps: int) -> None:
         self.exp = exp
@@ -234,23 +261,43 @@ class _Prepared:
         self.dp = pack_disturbance(plant.disturbance)
         self.rp = pack_reference(exp.reference)
         self.x0 = np.array(exp.e0, dtype=np.float64)  # q_d(0) = q_d_dot(0) = 0
-        self.cp, self.cact, self.cs = ctrl.cp, ctrl.act, ctrl.cs0.copy()
-        self.ap, self.aact, self.ast = att.ap, att.act, att.as0.copy()
+        self.cp, self.cs = ctrl.cp, ctrl.cs0.copy()
+        self.ccent, self.cwidth = ctrl.act.centers, ctrl.act.width
+        self.ap, self.ast = att.ap, att.as0.copy()
+        self.akind, self.acent, self.awidth = att.act.kind, att.act.centers, att.act.width
         self.n = ctrl.n
         # the attacker's Psi is the controller's: the loop passes it on instead of evaluating
         # the same function of the same e_k twice
-        self.same_psi = (self.aact.kind == self.cact.kind and self.aact.width == self.cact.width
-                         and np.array_equal(self.aact.centers, self.cact.centers))
-        a_noise = ATTACK_CODES[exp.fdi_attacker.attack.type] == A_NOISE
-        d_noise = self.dp[0] == DIST_NOISE
-        self.na = noise_sequence(exp.seed, STREAM_ATTACK, n_steps) if a_noise else np.zeros(0)
-        self.nd = (noise_sequence(exp.seed, STREAM_DISTURBANCE, n_steps) if d_noise
-                   else np.zeros(0))
-        flags = tuple(float(self.cp[i]) for i in (P_EULER, P_SF, P_COMP, P_ADAPT))
-        self.key = (MODEL_CODES[plant.model], plant.substeps, exp.dt_ns, self.n, self.cact.kind,
-                    flags,
-                    self.cp.shape, self.ap.shape, self.ast.shape, self.aact.centers.shape,
-                    self.cact.centers.shape, self.rp.shape, self.na.shape, self.nd.shape)
+        self.same_psi = (att.act.kind == ctrl.act.kind and att.act.width == ctrl.act.width
+                         and np.array_equal(att.act.centers, ctrl.act.centers))
+        self.na = attack_noise(exp, n_steps)
+        self.nd = disturbance_noise(exp, n_steps)
+        self.group = (n_steps, exp.dt_ns, MODEL_CODES[plant.model], plant.substeps,
+                      ctrl.act.kind)
+        self.key = (self.group, tuple(float(self.cp[i]) for i in P_STRUCTURAL),
+                    tuple(float(self.ap[i]) for i in Q_STRUCTURAL),
+                    tuple(np.shape(getattr(self, a)) for a in _ARRAYS))
+
+
+def _groups(exps: Sequence[Experiment], duration: float | None
+            ) -> list[list[tuple[int, _Prepared]]]:
+    groups: dict[tuple[object, ...], list[tuple[int, _Prepared]]] = {}
+    for i, exp in enumerate(exps):
+        prep = _Prepared(exp, exp.n_steps(duration))
+        groups.setdefault(prep.key, []).append((i, prep))
+    return list(groups.values())
+
+
+def batch_groups(exps: Sequence[Experiment], duration: float | None = None) -> list[list[int]]:
+    """How :func:`simulate_batch` groups ``exps``: lists of indices into ``exps``, each run by
+    one compiled kernel (its experiments stepped side by side), in order of first appearance.
+
+    Experiments share a group when they agree on what the kernel holds for a whole group: the
+    number of steps, dt, the plant model and substeps, the controller's activation kind, the
+    variant flags and feature counts (``P_STRUCTURAL``, ``Q_STRUCTURAL``) and the shapes of
+    the packed arrays (e.g. the replay buffer, the noise draws).
+    """
+    return [[i for i, _ in members] for members in _groups(exps, duration)]
 
 
 def _columns_selection(n: int, record: Sequence[str] | None
@@ -274,8 +321,8 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
 
     Parameters
     ----------
-    exps : experiments; those that share a shape (model, substeps, dt, feature counts,
-        attack-state size) go in one group.
+    exps : experiments; those that share a shape and a variant (:func:`batch_groups`) go in
+        one group.
     duration : seconds (default: each experiment's own ``duration``); a whole multiple of dt.
     record : run-table columns to keep (default: all); fewer columns, less memory.
     with_lambda : compute lambda_min(M) at every step (a small eigenvalue problem, half the
@@ -287,32 +334,18 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
     experiment bit for bit. A failing experiment (non-finite values) is marked, not fatal.
     """
     results: list[SimResult | None] = [None] * len(exps)
-    groups: dict[tuple[object, ...], list[tuple[int, _Prepared]]] = {}
-    for i, exp in enumerate(exps):
-        n_steps = exp.n_steps(duration)
-        prep = _Prepared(exp, n_steps)
-        groups.setdefault((n_steps, *prep.key), []).append((i, prep))
-    for key, members in groups.items():
-        n_steps = int(key[0])  # type: ignore[call-overload]
+    for members in _groups(exps, duration):
         first = members[0][1]
+        n_steps = first.group[0]
         names, sel = _columns_selection(first.n, record)
         lam = ('lambda_min_M' in names) if with_lambda is None else with_lambda
-        B = len(members)
-        out = np.empty((B, n_steps, len(sel)))
-        failed = np.full(B, -1, dtype=np.int64)
-
-        def stack(attr: str, ms: list[tuple[int, _Prepared]] = members) -> F64:
-            return np.ascontiguousarray(np.stack([getattr(p, attr) for _, p in ms]))
-
-        _run_many(n_steps, first.exp.dt_ns, MODEL_CODES[first.exp.plant.model],
-                  stack('pc'), first.exp.plant.substeps, stack('dp'), stack('nc'), stack('rp'),
-                  stack('x0'), stack('cp'), first.cact.kind,
-                  np.ascontiguousarray(np.stack([p.cact.centers for _, p in members])),
-                  np.array([p.cact.width for _, p in members]), stack('cs'), stack('ap'),
-                  np.array([p.aact.kind for _, p in members], dtype=np.int64),
-                  np.ascontiguousarray(np.stack([p.aact.centers for _, p in members])),
-                  np.array([p.aact.width for _, p in members]), stack('ast'), stack('na'),
-                  stack('nd'), np.array([p.same_psi for _, p in members]), lam, sel, out,
+        out = np.empty((len(members), n_steps, len(sel)))
+        failed = np.full(len(members), -1, dtype=np.int64)
+        st = {a: np.ascontiguousarray(np.stack([getattr(p, a) for _, p in members]))
+              for a in _ARRAYS}
+        _run_many(*first.group, st['pc'], st['dp'], st['nc'], st['rp'], st['x0'], st['cp'],
+                  st['ccent'], st['cwidth'], st['cs'], st['ap'], st['akind'], st['acent'],
+                  st['awidth'], st['ast'], st['na'], st['nd'], st['same_psi'], lam, sel, out,
                   failed, LANES)
         for b, (i, prep) in enumerate(members):
             cols = {name: out[b, :, j] for j, name in enumerate(names)}

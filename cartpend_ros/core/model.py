@@ -23,13 +23,13 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from cartpend_ros.core.params import RobotParams
+from cartpend_ros.core.params import PLANT_MODELS, RobotParams
 
 F64 = NDArray[np.float64]
 
-LINEAR = 0
-NONLINEAR = 1
-MODEL_CODES = {'linear': LINEAR, 'nonlinear': NONLINEAR}
+MODEL_CODES = {name: code for code, name in enumerate(PLANT_MODELS)}
+LINEAR = MODEL_CODES['linear']
+NONLINEAR = MODEL_CODES['nonlinear']
 
 
 class LinearModel(NamedTuple):
@@ -65,12 +65,8 @@ def linear_matrices(p: RobotParams, delta_cm: float = 0.0, delta_cM: float = 0.0
     return LinearModel(D, E, V, G, M0)
 
 
-def error_system(p: RobotParams) -> tuple[F64, F64]:
-    """A (4, 4) and B (4,) of the error system (9)/(11) with the nominal parameters.
-
-    A = [[0, I2], [-G/D, -V/D]], B = [0, 0, E/D].
-    """
-    lm = linear_matrices(p)
+def _state_space(lm: LinearModel) -> tuple[F64, F64]:
+    """A (4, 4) and B (4,) of (2) in state form: A = [[0, I2], [-G/D, -V/D]], B = [0, 0, E/D]."""
     A = np.zeros((4, 4))
     A[0, 2] = A[1, 3] = 1.0
     A[2:, :2] = -lm.G / lm.D
@@ -78,6 +74,14 @@ def error_system(p: RobotParams) -> tuple[F64, F64]:
     B = np.zeros(4)
     B[2:] = lm.E / lm.D
     return A, B
+
+
+def error_system(p: RobotParams) -> tuple[F64, F64]:
+    """A (4, 4) and B (4,) of the error system (9)/(11) with the nominal parameters.
+
+    A = [[0, I2], [-G/D, -V/D]], B = [0, 0, E/D].
+    """
+    return _state_space(linear_matrices(p))
 
 
 # Packed plant coefficients: index -> meaning. The linear model uses A, B and the disturbance
@@ -92,14 +96,10 @@ def plant_coefficients(p: RobotParams, delta_cm: float = 0.0, delta_cM: float = 
     uncertainties), [20] 1/D; [21:28] m_c, M_p, c_m + delta_cm, c_M + delta_cM, l, I, g.
     """
     lm = linear_matrices(p, delta_cm, delta_cM)
-    A = np.zeros((4, 4))
-    A[0, 2] = A[1, 3] = 1.0
-    A[2:, :2] = -lm.G / lm.D
-    A[2:, 2:] = -lm.V / lm.D
+    A, B = _state_space(lm)
     c = np.zeros(_NC)
     c[0:16] = A.ravel()
-    c[16:18] = 0.0
-    c[18:20] = lm.E / lm.D
+    c[16:20] = B
     c[20] = 1.0 / lm.D
     c[21:28] = [p.m_c, p.M_p, p.c_m + delta_cm, p.c_M + delta_cM, p.l, p.I, p.g]
     return c
@@ -109,7 +109,7 @@ def plant_coefficients(p: RobotParams, delta_cm: float = 0.0, delta_cM: float = 
 def deriv_lanes(model: int, C: F64, X: F64, TAU: F64, W1: F64, W2: F64, OUT: F64) -> None:
     """Right-hand side dx/dt of the plant for ``nb`` lanes at once, written into OUT (4, nb).
 
-    ``model`` is :data:`LINEAR` (2) or :data:`NONLINEAR` (1); C (28, nb) the coefficients of
+    ``model`` is :data:`LINEAR` (2) or :data:`NONLINEAR` (1); C (32, nb) the coefficients of
     :func:`plant_coefficients`, one column per lane; X (4, nb) the states; TAU (nb,) the force
     on the cart (N); (W1, W2) (nb,) the disturbance vector omega of (2). The linear model
     applies it as in (2), q_ddot = (E tau - V q_dot - G q - omega)/D; the nonlinear model

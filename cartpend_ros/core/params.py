@@ -17,6 +17,14 @@ from typing import Any
 
 NODE_NAMES = ('plant', 'ismc_controller', 'fdi_attacker', 'recorder')
 
+# The names of each choice that selects a formula of the compiled core: declared here, where the
+# schema reads them; the core numbers them in this order (``ATTACK_CODES``, ``REF_CODES`` ...).
+REFERENCE_TYPES = ('sine', 'step', 'chirp', 'multisine', 'zero')
+DISTURBANCE_TYPES = ('paper', 'none', 'sine', 'noise')
+PLANT_MODELS = ('linear', 'nonlinear')
+ACTIVATIONS = ('tanh', 'logistic', 'rbf')
+ATTACK_TYPES = ('nn', 'bias', 'ramp', 'sine', 'scale', 'noise', 'replay', 'dos', 'none')
+
 
 def param(
     default: Any,
@@ -70,8 +78,7 @@ class RobotParams:
 class ReferenceParams:
     """Reference input T(t) of the reference model (5); paper: T = 5 sin(t)."""
 
-    type: str = param('sine', doc='reference input T(t)',
-                      choices=('sine', 'step', 'chirp', 'multisine', 'zero'))
+    type: str = param('sine', doc='reference input T(t)', choices=REFERENCE_TYPES)
     amplitude: float = param(5.0, unit='N', doc='amplitude A of sine, step and chirp')
     frequency: float = param(1.0, unit='rad/s', doc='angular frequency of sine; start frequency '
                              'of chirp', lo=0.0)
@@ -93,7 +100,7 @@ class DisturbanceParams:
     """Disturbance omega of (2), applied as omega = [w_d, w_d] (paper Section 4)."""
 
     type: str = param('paper', doc='paper: w_d = a sin(e_1 t); sine: a sin(f t); noise: seeded '
-                      'Gaussian of std a; none', choices=('paper', 'none', 'sine', 'noise'))
+                      'Gaussian of std a; none', choices=DISTURBANCE_TYPES)
     amplitude: float = param(0.02, unit='N*kg*m', doc='a: amplitude (sine, paper) or standard '
                              'deviation (noise) of w_d, in the scaled units of (2)', lo=0.0)
     frequency: float = param(1.0, unit='rad/s', doc='f: angular frequency of the sine model',
@@ -105,7 +112,7 @@ class PlantParams:
     """The plant node: simulator of (1) or (2)."""
 
     model: str = param('linear', doc='linear (2), the paper\'s simulation model, or nonlinear (1)',
-                       choices=('linear', 'nonlinear'))
+                       choices=PLANT_MODELS)
     substeps: int = param(1, doc='RK4 substeps per control period', lo=1, hi=1000)
     delta_cm: float = param(0.0, unit='N*s/m', doc='uncertainty added to c_m in the plant only')
     delta_cM: float = param(0.0, unit='N*m*s/rad',
@@ -156,7 +163,7 @@ class ControllerParams:
                                 'euler: forward Euler, to study a naive implementation',
                                 choices=('trapezoid', 'euler'))
     psi: str = param('tanh', doc='controller activation Psi (model.md section 3)',
-                     choices=('tanh', 'logistic', 'rbf'))
+                     choices=ACTIVATIONS)
     rbf_centers: tuple[float, ...] = param((0.0, 0.0, 0.0, 0.0), doc='rbf: centres c_i in R^4, '
                                            'flat, 4 numbers per centre', length='rbf')
     rbf_width: float = param(1.0, doc='rbf: width b', lo=0.0, lo_open=True)
@@ -167,9 +174,7 @@ class AttackParams:
     """The FDI attack on the actuator channel, tau_tilde = tau_cmd + sigma (3)."""
 
     type: str = param('nn', doc='nn: sigma = Psi(e) W + delta_f (4); bias; ramp; sine; scale; '
-                      'noise; replay; dos; none (forward unchanged)',
-                      choices=('nn', 'bias', 'ramp', 'sine', 'scale', 'noise', 'replay', 'dos',
-                               'none'))
+                      'noise; replay; dos; none (forward unchanged)', choices=ATTACK_TYPES)
     W: tuple[float, ...] = param((-0.2, -0.5, -0.07, 0.1), unit='N', doc='nn: attack weights W',
                                  length='n_att')
     delta_f: float = param(0.0, unit='N', doc='nn: modelling error delta_f (constant)')
@@ -185,7 +190,7 @@ class AttackParams:
     dos_mode: str = param('hold', doc='dos: hold the last applied force, or apply zero',
                           choices=('hold', 'zero'))
     psi: str = param('tanh', doc='attacker activation Psi (model.md section 3)',
-                     choices=('tanh', 'logistic', 'rbf'))
+                     choices=ACTIVATIONS)
     rbf_centers: tuple[float, ...] = param((0.0, 0.0, 0.0, 0.0), doc='rbf: centres, flat, 4 '
                                            'numbers per centre', length='rbf')
     rbf_width: float = param(1.0, doc='rbf: width b', lo=0.0, lo_open=True)

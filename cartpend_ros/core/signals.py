@@ -26,16 +26,28 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from cartpend_ros.core.params import DisturbanceParams, ReferenceParams
+from cartpend_ros.core.params import (
+    DISTURBANCE_TYPES,
+    REFERENCE_TYPES,
+    DisturbanceParams,
+    Experiment,
+    ReferenceParams,
+)
 
 F64 = NDArray[np.float64]
 
-REF_SINE, REF_STEP, REF_CHIRP, REF_MULTISINE, REF_ZERO = 0, 1, 2, 3, 4
-REF_CODES = {'sine': REF_SINE, 'step': REF_STEP, 'chirp': REF_CHIRP,
-             'multisine': REF_MULTISINE, 'zero': REF_ZERO}
+REF_CODES = {name: code for code, name in enumerate(REFERENCE_TYPES)}
+REF_SINE = REF_CODES['sine']
+REF_STEP = REF_CODES['step']
+REF_CHIRP = REF_CODES['chirp']
+REF_MULTISINE = REF_CODES['multisine']
+REF_ZERO = REF_CODES['zero']
 
-DIST_PAPER, DIST_NONE, DIST_SINE, DIST_NOISE = 0, 1, 2, 3
-DIST_CODES = {'paper': DIST_PAPER, 'none': DIST_NONE, 'sine': DIST_SINE, 'noise': DIST_NOISE}
+DIST_CODES = {name: code for code, name in enumerate(DISTURBANCE_TYPES)}
+DIST_PAPER = DIST_CODES['paper']
+DIST_NONE = DIST_CODES['none']
+DIST_SINE = DIST_CODES['sine']
+DIST_NOISE = DIST_CODES['noise']
 
 STREAM_ATTACK = 1
 STREAM_DISTURBANCE = 2
@@ -105,3 +117,11 @@ def noise_sequence(seed: int, stream: int, n: int) -> F64:
     """
     ss = np.random.SeedSequence(entropy=seed, spawn_key=(stream,))
     return np.random.default_rng(ss).standard_normal(n)
+
+
+def disturbance_noise(exp: Experiment, n_steps: int) -> F64:
+    """The draws n_k (k < ``n_steps``) :func:`disturbance` needs for ``exp``: the disturbance's
+    noise stream for the ``noise`` disturbance, else none (an empty array)."""
+    if DIST_CODES[exp.plant.disturbance.type] != DIST_NOISE:
+        return np.zeros(0)
+    return noise_sequence(exp.seed, STREAM_DISTURBANCE, n_steps)
