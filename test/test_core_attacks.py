@@ -13,11 +13,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+from cartpend_ros.core import attacks
 from cartpend_ros.core.activations import make_activation, psi_rows
-from cartpend_ros.core.attacks import NEVER, attack_step, pack_attack
+from cartpend_ros.core.attacks import NEVER, Q_KSTART, Q_KSTOP, attack_step, pack_attack
 from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.loop import SimResult, simulate
-from cartpend_ros.core.params import Experiment
+from cartpend_ros.core.params import ATTACK_TYPES, Experiment
 from cartpend_ros.core.signals import STREAM_ATTACK, STREAM_DISTURBANCE, noise_sequence
 
 PAPER = Experiment(name='paper', duration=3.0)
@@ -56,12 +57,23 @@ def test_window_in_whole_steps(start: float, stop: float, k0: int, k1: int) -> N
     np.testing.assert_array_equal(res.columns['attack'], np.where(inside, 0.7, 0.0))
 
 
+def test_the_attack_table_lists_every_attack_type() -> None:
+    """The module docstring's table (the spec a reader checks the code against) has a row for
+    each type, in the schema's order."""
+    doc = attacks.__doc__
+    assert doc is not None
+    lines = doc.splitlines()
+    first, last = (i for i, line in enumerate(lines) if line.startswith('=' * 7))
+    names = [line.split()[0] for line in lines[first + 1:last] if not line.startswith(' ')]
+    assert tuple(names) == ATTACK_TYPES == tuple(attacks.ATTACK_CODES)
+
+
 def test_pack_attack_window() -> None:
     ap = pack_attack(with_attack(start=1.0, stop=-1.0)).ap
-    assert ap[1] == 1000
-    assert ap[2] == NEVER
+    assert ap[Q_KSTART] == 1000
+    assert ap[Q_KSTOP] == NEVER
     ap = pack_attack(with_attack(start=0.0, stop=2.5)).ap
-    assert (ap[1], ap[2]) == (0, 2500)
+    assert (ap[Q_KSTART], ap[Q_KSTOP]) == (0, 2500)
 
 
 # --- each type's formula --------------------------------------------------------------------

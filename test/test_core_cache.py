@@ -35,23 +35,35 @@ def test_a_user_cache_directory_is_respected(tmp_path: Path) -> None:
     assert _child({'NUMBA_CACHE_DIR': str(tmp_path)}) == str(tmp_path)
 
 
-def test_the_digest_changes_with_any_core_source(tmp_path: Path,
-                                                 monkeypatch: pytest.MonkeyPatch) -> None:
-    src = Path(core.__file__).parent
-    for p in src.glob('*.py'):
-        (tmp_path / p.name).write_bytes(p.read_bytes())
-    monkeypatch.setattr(core, '__file__', str(tmp_path / '__init__.py'))
-    before = core._sources_digest()
-    assert before == _digest_of(src)
-    (tmp_path / 'ismc.py').write_bytes((src / 'ismc.py').read_bytes() + b'\n# edited\n')
-    assert core._sources_digest() != before
+def _copy_core(to: Path) -> Path:
+    to.mkdir()
+    for p in Path(core.__file__).parent.glob('*.py'):
+        (to / p.name).write_bytes(p.read_bytes())
+    return to
 
 
-def _digest_of(folder: Path) -> str:
-    import hashlib
+def test_the_digest_follows_every_core_source(tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """The digest is of the sources' names and contents (not where they are), and changes
+    when any one of them changes or a module is added."""
+    def digest(folder: Path) -> str:
+        monkeypatch.setattr(core, '__file__', str(folder / '__init__.py'))
+        return core._sources_digest()
 
-    h = hashlib.sha256()
-    for p in sorted(folder.glob('*.py')):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()[:16]
+    a = _copy_core(tmp_path / 'a')
+    b = tmp_path / 'b'
+    b.mkdir()
+    for p in a.glob('*.py'):
+        (b / p.name).write_bytes(p.read_bytes())
+    before = digest(a)
+    assert digest(b) == before
+    names = sorted(p.name for p in a.glob('*.py'))
+    assert {'ismc.py', 'loop.py', 'eigen.py', 'columns.py'} <= set(names)
+    for name in names:
+        text = (a / name).read_bytes()
+        (a / name).write_bytes(text + b'\n')
+        assert digest(a) != before, name
+        (a / name).write_bytes(text)
+    assert digest(a) == before
+    (a / 'detector.py').write_text('"""A new module of the core."""\n')
+    assert digest(a) != before

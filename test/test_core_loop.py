@@ -8,9 +8,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from cartpend_ros.core import columns
 from cartpend_ros.core.columns import table_columns
 from cartpend_ros.core.errors import InputError
-from cartpend_ros.core.loop import SimResult, simulate, simulate_batch
+from cartpend_ros.core.loop import SimResult, batch_groups, simulate, simulate_batch
 from cartpend_ros.core.params import Experiment
 
 PAPER = Experiment(name='paper')
@@ -56,6 +57,30 @@ def test_columns_and_shape() -> None:
     assert res.n_steps == 2000
     assert all(v.shape == (2000,) for v in res.columns.values())
     assert table_columns(9)[13:22] == tuple(f'w_hat_{i}' for i in range(1, 10))
+
+
+@pytest.mark.parametrize('n', [1, 4, 9])
+def test_row_positions_name_their_columns(n: int) -> None:
+    """The positions the compiled loop writes its rows with are those of the names."""
+    names = table_columns(n)
+    assert len(names) == columns.COL_W_HAT + n + columns.N_EXTRA
+    assert names[columns.COL_T] == 't'
+    assert [names[i] for i in columns.COL_STATE] == ['x', 'theta', 'x_dot', 'theta_dot']
+    assert [names[i] for i in columns.COL_REFERENCE] == [
+        'x_ref', 'theta_ref', 'x_dot_ref', 'theta_dot_ref']
+    assert names[columns.COL_EFFORT_CMD] == 'effort_cmd'
+    assert names[columns.COL_EFFORT] == 'effort'
+    assert names[columns.COL_ATTACK] == 'attack'
+    assert names[columns.COL_SLIDING_SURFACE] == 'sliding_surface'
+    assert names[columns.COL_W_HAT:columns.COL_W_HAT + n] == tuple(
+        f'w_hat_{i + 1}' for i in range(n))
+    after = columns.COL_W_HAT + n
+    for name, i in [('reference_input', columns.EXTRA_REFERENCE_INPUT),
+                    ('attack_active', columns.EXTRA_ATTACK_ACTIVE),
+                    ('delta_r_hat', columns.EXTRA_DELTA_R_HAT),
+                    ('lambda_min_M', columns.EXTRA_LAMBDA_MIN), ('tau_1', columns.EXTRA_TAU_1),
+                    ('tau_2', columns.EXTRA_TAU_2), ('tau_3', columns.EXTRA_TAU_3)]:
+        assert names[after + i] == name
 
 
 def test_time_column_from_integer_steps() -> None:
@@ -197,6 +222,7 @@ def test_lanes_of_a_batch_equal_the_experiments_run_alone() -> None:
                    psi='logistic' if i % 5 == 0 else 'tanh')
         exps.append(e.replace(e0=tuple(float(v) for v in rng.uniform(-0.5, 0.5, 4))))
     exps[LANES + 3] = ctrl(exps[LANES + 3], C=(1e6, 1e6, 1e6, 1e6))  # diverges
+    assert batch_groups(exps, 1.0) == [list(range(len(exps)))]  # one group, three tiles
     batch = simulate_batch(exps, 1.0)
     assert batch[LANES + 3].failed
     assert sum(r.failed for r in batch) == 1

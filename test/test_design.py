@@ -77,12 +77,14 @@ def test_gain_bound_is_respected_and_none_is_allowed(AB: tuple[np.ndarray, np.nd
     assert np.all(free.poles.real <= -1.0)
 
 
-def test_result_is_read_only(AB: tuple[np.ndarray, np.ndarray]) -> None:
+def test_result_arrays_are_read_only(AB: tuple[np.ndarray, np.ndarray]) -> None:
+    """The arrays of a result cannot be changed behind its checks (C is what was certified)."""
     res = design_gain(*AB, decay=0.5)
-    with pytest.raises(ValueError, match='read-only'):
-        res.C[0] = 0.0
-    with pytest.raises(AttributeError):
-        res.LB = 1.0  # type: ignore[misc]
+    for name in ('C', 'P', 'P_bar', 'poles', 'L'):
+        arr = getattr(res, name)
+        assert not arr.flags.writeable, name
+        with pytest.raises(ValueError, match='read-only'):
+            arr[0] = 0.0
 
 
 def test_huge_decay_with_bounded_gain_raises(AB: tuple[np.ndarray, np.ndarray]) -> None:
@@ -274,14 +276,16 @@ def test_cli_help_documents_each_subcommand(command: str,
 
 
 @pytest.mark.parametrize(('command', 'module'), [
-    ('sweep', 'cartpend_ros.sweep'), ('sim', 'cartpend_ros.runs'), ('run', 'cartpend_ros.graph')])
+    ('sweep', 'cartpend_ros.sweep'), ('sim', 'cartpend_ros.sim'), ('run', 'cartpend_ros.graph')])
 def test_cli_missing_module_is_reported(command: str, module: str, monkeypatch: pytest.MonkeyPatch,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+                                        capsys: pytest.CaptureFixture[str],
+                                        tmp_path: Path) -> None:
     import sys
 
     # None in sys.modules makes the import raise ModuleNotFoundError(name=module).
     monkeypatch.setitem(sys.modules, module, None)
     extra = ['--vary', 'robot.m_c=[18.0, 20.0]'] if command == 'sweep' else []
-    assert cli.main([command, str(PAPER), *extra]) == 1
+    # --out: should the command run after all, it writes there, not into runs/
+    assert cli.main([command, str(PAPER), *extra, '--out', str(tmp_path / 'out')]) == 1
     line = one_error_line(capsys.readouterr().err)
     assert line == f"error: 'cartpend {command}' is not available in this build"
