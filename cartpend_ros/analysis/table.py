@@ -54,8 +54,9 @@ def w_hat_name(i: int) -> str:
     return f'w_hat_{i}'
 
 
-def table_columns(n_weights: int, extras: Iterable[str] = ()) -> list[str]:
-    """Canonical column list: the base, ``w_hat_1 ... w_hat_n``, then ``extras``.
+def column_order(n_weights: int, extras: Iterable[str] = ()) -> list[str]:
+    """Column names in the order of ``table.csv``: the base, ``w_hat_1 ... w_hat_n``, then
+    ``extras``.
 
     Parameters
     ----------
@@ -88,9 +89,9 @@ def n_weights(columns: Iterable[str]) -> int:
 
 def _canonical_order(names: list[str]) -> list[str]:
     n = n_weights(names)
-    base = table_columns(n)
+    base = column_order(n)
     rest = [c for c in names if c not in base]
-    order = table_columns(n, rest)
+    order = column_order(n, rest)
     return [c for c in order if c in names]
 
 
