@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.model import (
     LINEAR,
     NONLINEAR,
@@ -203,3 +204,8 @@ def test_paper_caveats_LB_and_slow_pole() -> None:
     # the bound of the excitation level: ||B||^2 / chi ~ 0.021
     btb = float(B @ B)
     assert btb == pytest.approx(0.021, abs=0.0005)
+
+
+def test_parameters_that_overflow_the_model_are_an_input_error() -> None:
+    with pytest.raises(InputError, match=r'robot.M_p = 1.34\d*e\+154 .* too large'):
+        linear_matrices(RobotParams(M_p=1.3407807929942597e154))

@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.params import PLANT_MODELS, RobotParams
 
 F64 = NDArray[np.float64]
@@ -51,15 +52,27 @@ def linear_matrices(p: RobotParams, delta_cm: float = 0.0, delta_cM: float = 0.0
 
     Erratum: the paper prints G_12 = -M_p l^2 g, which is dimensionally inconsistent; the
     linearization of (1) gives G_12 = -M_p^2 l^2 g, implemented here (model.md section 1).
+
+    Raises
+    ------
+    InputError
+        The parameters are so large that a power overflows (Python's ``**`` raises where a
+        product would give inf).
     """
     c_m = p.c_m + delta_cm
     c_M = p.c_M + delta_cM
-    J = p.I + p.M_p * p.l**2  # pendulum inertia about the pivot, kg m^2
-    D = (p.m_c + p.M_p) * p.I + p.M_p * p.m_c * p.l**2
+    try:
+        J = p.I + p.M_p * p.l**2  # pendulum inertia about the pivot, kg m^2
+        D = (p.m_c + p.M_p) * p.I + p.M_p * p.m_c * p.l**2
+        G12 = -(p.M_p**2) * p.l**2 * p.g
+    except OverflowError:
+        msg = (f'robot.M_p = {p.M_p:g} with robot.l = {p.l:g} is too large: the matrices '
+               'of (2) overflow')
+        raise InputError(msg) from None
     E = np.array([J, -p.M_p * p.l])
     V = np.array([[c_m * J, -c_M * p.M_p * p.l],
                   [-c_m * p.M_p * p.l, c_M * (p.m_c + p.M_p)]])
-    G = np.array([[0.0, -(p.M_p**2) * p.l**2 * p.g],
+    G = np.array([[0.0, G12],
                   [0.0, (p.M_p + p.m_c) * p.M_p * p.g * p.l]])
     M0 = np.array([[p.m_c + p.M_p, p.M_p * p.l], [p.M_p * p.l, J]])
     return LinearModel(D, E, V, G, M0)
