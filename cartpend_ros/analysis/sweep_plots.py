@@ -21,14 +21,15 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol, TypeAlias
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from cartpend_ros.analysis.plots import escape_mathtext
 from cartpend_ros.analysis.rundir import safe_name
 
-Value: TypeAlias = bool | int | float | str
+if TYPE_CHECKING:
+    from cartpend_ros.experiment import Scalar
 
 PLOT_METRICS: tuple[str, ...] = (
     'e_x_rms_settled', 'e_theta_rms_settled', 'e_x_max', 'effort_energy', 'chattering',
@@ -47,7 +48,7 @@ class SweepAxis(Protocol):
     @property
     def kind(self) -> str: ...
     @property
-    def values(self) -> tuple[Value, ...] | None: ...
+    def values(self) -> tuple[Scalar, ...] | None: ...
     @property
     def texts(self) -> tuple[str, ...]: ...
     @property
@@ -68,7 +69,7 @@ class SweepDesign(Protocol):
     def grid_axes(self) -> Sequence[SweepAxis]: ...
     @property
     def random_axes(self) -> Sequence[SweepAxis]: ...
-    def values(self, i: int) -> Mapping[str, Value]: ...
+    def values(self, i: int) -> Mapping[str, Scalar]: ...
 
 
 class SweepResult(Protocol):

@@ -50,7 +50,7 @@ from cartpend_ros.sweep.replay import (
     graph_check,
     graph_indices,
 )
-from cartpend_ros.sweep.spec import Axis, Kind, Scalar, format_value, parse_spec, parse_vary
+from cartpend_ros.sweep.spec import Axis, AxisKind, format_value, parse_spec, parse_vary
 
 __all__ = [
     'CHUNK_BYTES',
@@ -59,11 +59,10 @@ __all__ = [
     'MAX_CHUNK',
     'MAX_SAMPLES',
     'Axis',
+    'AxisKind',
     'Design',
     'GraphCheck',
-    'Kind',
     'SampleResult',
-    'Scalar',
     'build_design',
     'check_scheduler',
     'chunk_size',

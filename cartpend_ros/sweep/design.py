@@ -26,11 +26,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cartpend_ros.core.errors import ConfigError, InputError
-from cartpend_ros.sweep.spec import Axis, Scalar, format_value, parse_vary
+from cartpend_ros.sweep.spec import Axis, format_value, parse_vary
 
 if TYPE_CHECKING:
     from cartpend_ros.core.params import Experiment
-    from cartpend_ros.experiment import ExperimentTemplate
+    from cartpend_ros.experiment import ExperimentTemplate, Scalar
 
 MAX_SAMPLES = 1_000_000
 """Largest design accepted (every Experiment is built up front)."""

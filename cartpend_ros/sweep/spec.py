@@ -24,14 +24,16 @@ import difflib
 import math
 import re
 from dataclasses import dataclass
-from typing import Literal, TypeAlias
+from typing import TYPE_CHECKING, Literal, TypeAlias
 
 import numpy as np
 
 from cartpend_ros.core.errors import ConfigError
 
-Scalar: TypeAlias = bool | int | float | str
-Kind: TypeAlias = Literal['list', 'lin', 'log', 'uniform', 'normal']
+if TYPE_CHECKING:
+    from cartpend_ros.experiment import Scalar
+
+AxisKind: TypeAlias = Literal['list', 'lin', 'log', 'uniform', 'normal']
 
 _NUMBER_RE = re.compile(r'[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?')
 _CALL = re.compile(r'\s*([A-Za-z_][A-Za-z0-9_]*)\s*\((.*)\)\s*', re.S)
@@ -40,7 +42,8 @@ _FUNCTIONS: dict[str, tuple[str, ...]] = {
     'lin': ('a', 'b', 'n'), 'log': ('a', 'b', 'n'), 'uniform': ('a', 'b'),
     'normal': ('mu', 'sigma'),
 }
-_KINDS: dict[str, Kind] = {'lin': 'lin', 'log': 'log', 'uniform': 'uniform', 'normal': 'normal'}
+_KINDS: dict[str, AxisKind] = {'lin': 'lin', 'log': 'log', 'uniform': 'uniform',
+                               'normal': 'normal'}
 _FORMS = '[a, b, ...], lin(a, b, n), log(a, b, n), uniform(a, b) or normal(mu, sigma)'
 
 
@@ -68,7 +71,7 @@ class Axis:
 
     name: str
     text: str
-    kind: Kind
+    kind: AxisKind
     values: tuple[Scalar, ...] | None
     args: tuple[float, ...]
     param: str
