@@ -35,7 +35,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cartpend_ros.core.attacks import attack_from_psi, attack_step, pack_attack  # noqa: E402
-from cartpend_ros.core.eigen import lambda_min_lanes, lambda_min_sym  # noqa: E402
+from cartpend_ros.core.eigen import (  # noqa: E402
+    jacobi_scratch_size,
+    lambda_min_lanes,
+    lambda_min_sym,
+    newton_scratch_rows,
+)
 from cartpend_ros.core.ismc import (  # noqa: E402
     N_OUT,
     controller_lanes,
@@ -57,7 +62,7 @@ def _t_controller(steps: int, CP: F64, kind: int, CENT: F64, WID: F64, CS: F64) 
     E = np.empty((4, nb))
     SC = np.empty((lane_scratch_rows(n), nb))
     OUT = np.empty((N_OUT, nb))
-    LW = np.empty(3 * n * n)
+    LW = np.empty(jacobi_scratch_size(n))
     acc = 0.0
     for k in range(steps):
         for i in range(4):
@@ -84,8 +89,8 @@ def _t_newton(Ms: F64, n: int, g: float, nb: int, out: F64) -> None:
     """lambda_min_lanes along the run, the same M in each of nb lanes."""
     nn = n * n
     MS = np.empty((nn, nb))
-    W = np.empty((nn + n + 6, nb))
-    JW = np.empty(2 * nn)
+    W = np.empty((newton_scratch_rows(n), nb))
+    JW = np.empty(jacobi_scratch_size(n))
     low = np.zeros(nb)
     lam = np.zeros(nb)
     for k in range(Ms.shape[0]):

@@ -36,6 +36,7 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from cartpend_ros.core.errors import CartpendError, InputError
+from cartpend_ros.core.topology import CONTROLLER, EFFORT, Graph
 
 if TYPE_CHECKING:
     from cartpend_ros.core.design import DesignResult
@@ -181,9 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='lockstep: simulation time, bit-for-bit equal to sim; realtime: the '
                         'plant steps on a 1/dt wall-clock timer (default: the experiment\'s '
                         'mode)')
+    remap = ' '.join(Graph.of(attacker=False).remap_args(CONTROLLER.name))
     p.add_argument('--no-attacker', action='store_true',
-                   help='run without the fdi_attacker: the controller publishes /effort itself '
-                        '(-r effort_cmd:=effort)')
+                   help=f'run without the fdi_attacker: the controller publishes {EFFORT.name} '
+                        f'itself ({remap})')
     _add_set(p)
     _add_out(p, run_dir)
 

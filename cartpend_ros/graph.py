@@ -33,12 +33,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from cartpend_ros.core import topology
 from cartpend_ros.core.errors import GraphError, InputError
 from cartpend_ros.core.params import Experiment
+from cartpend_ros.core.topology import Graph
 from cartpend_ros.progress import Progress
 
-NODES = ('recorder', 'fdi_attacker', 'ismc_controller', 'plant')  # start order
-STOP_ORDER = ('plant', 'ismc_controller', 'fdi_attacker')  # then the recorder, last
+NODES = tuple(n.name for n in topology.PROCESS_NODES)  # start order
+# after done: the loop's nodes, the time master first; the recorder last, once it has drained
+STOP_ORDER = tuple(reversed([n for n in NODES if n != topology.RECORDER.name]))
 LOCK_DIR = Path(os.environ.get('CARTPEND_LOCK_DIR', '/tmp/cartpend_ros-domains'))
 READY_TIMEOUT_S = 60.0  # wall time for the graph to match and publish step 0
 RECORDER_CLOSE_S = 30.0  # wall time for the recorder to drain, close and exit after done
@@ -114,8 +117,7 @@ def node_command(name: str) -> list[str]:
             return [str(exe)]
     except (ImportError, LookupError, ValueError):
         pass
-    module = {'ismc_controller': 'controller', 'fdi_attacker': 'attacker'}.get(name, name)
-    return [sys.executable, '-m', f'cartpend_ros.nodes.{module}']
+    return [sys.executable, '-m', f'cartpend_ros.nodes.{topology.node(name).module}']
 
 
 # -- processes ---------------------------------------------------------------------------------
@@ -192,10 +194,8 @@ class StatusListener:
 
     Raw subscription, fixed-layout decoding, and no executor: :meth:`spin` sleeps, then takes
     every status queued meanwhile (rclpy's ``take_message``). In realtime mode the plant
-    publishes a status every step; rclpy's deserialization with the SingleThreadedExecutor
-    cost the supervisor most of a core at 1 kHz (measured with py-spy), and even the
-    EventsExecutor, waking once per message, 18 % of one (bench/bench_soak.py), CPU the graph
-    needs.
+    publishes a status every step, and an executor waking once per message would take CPU the
+    graph needs (bench/bench_soak.py reports the supervisor's share).
     """
 
     def __init__(self, domain_id: int) -> None:
@@ -203,31 +203,36 @@ class StatusListener:
         from rclpy.context import Context
         from sensor_msgs.msg import JointState
 
-        from cartpend_ros.nodes.common import STATUS_QOS
-        from cartpend_ros.nodes.messages import STATUS_LABELS, FixedJointState
+        from cartpend_ros.nodes.common import ros_qos
+        from cartpend_ros.nodes.messages import codec
 
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.ctx = Context()
         rclpy.init(args=[], context=self.ctx, domain_id=domain_id)
-        self.node = rclpy.create_node('cartpend_supervisor', context=self.ctx,
+        self.node = rclpy.create_node(topology.SUPERVISOR.name, context=self.ctx,
                                       enable_rosout=False)
         self.step = -1
         self.n_steps = 0
         self.done = False
         self.error = False
         self.received = 0
-        self.layout = FixedJointState(STATUS_LABELS, len(STATUS_LABELS))
-        self._sub = self.node.create_subscription(JointState, '/plant/status', self._on_status,
-                                                  STATUS_QOS, raw=True)
+        status = topology.PLANT_STATUS
+        assert status.layout is not None and status.qos is not None
+        self.layout = codec(status)
+        self._at = {label: status.layout.index(label)
+                    for label in ('step', 'n_steps', 'done', 'error')}
+        self._sub = self.node.create_subscription(JointState, status.name, self._on_status,
+                                                  ros_qos(status.qos), raw=True)
 
     def _on_status(self, data: bytes) -> None:
         from cartpend_ros.nodes.messages import decode_joint_state
 
         self.received += 1
         p = decode_joint_state(self.layout, data)[1]
-        self.step, self.n_steps = int(p[0]), int(p[1])
-        self.done = self.done or p[2] != 0.0
-        self.error = self.error or p[7] != 0.0
+        at = self._at
+        self.step, self.n_steps = int(p[at['step']]), int(p[at['n_steps']])
+        self.done = self.done or p[at['done']] != 0.0
+        self.error = self.error or p[at['error']] != 0.0
 
     def spin(self, timeout: float) -> None:
         """Wait ``timeout`` seconds, then take every status queued."""
@@ -304,16 +309,15 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
             signal.signal(s, on_signal)
         runtime = ['-p', f'graph.attacker:={"true" if attacker else "false"}',
                    '-p', f'graph.name:={exp.name}', '-p', 'graph.supervised:=true']
+        graph = Graph.of(attacker=attacker, recorder=True, supervised=True)
         # The listener first: the plant waits for it (graph.supervised) before step 0.
         listener = StatusListener(lease.domain_id)
         for name in NODES:
-            if name == 'fdi_attacker' and not attacker:
+            if not graph.has(name):
                 continue
-            extra = list(runtime)
-            if name == 'recorder':
-                extra += ['-p', f'recorder:output:={bag}']  # node-specific: beats the file
-            if name == 'ismc_controller' and not attacker:
-                extra += ['-r', 'effort_cmd:=effort']
+            extra = [*runtime, *graph.remap_args(name)]
+            if name == topology.RECORDER.name:
+                extra += ['-p', f'{name}:output:={bag}']  # node-specific: beats the file
             procs[name] = start_node(name, config, rundir / 'logs', env, extra)
         result = _supervise(exp, procs, listener, tty, quiet, shm)
         result.rundir, result.bag = rundir, bag
@@ -339,7 +343,7 @@ def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusL
     t0 = time.monotonic()
     n = exp.n_steps()
     bar = _progress(n, exp.dt, tty, quiet)
-    recorder = procs['recorder']
+    recorder = procs[topology.RECORDER.name]
     started = False
     while True:
         listener.spin(0.05)
@@ -355,12 +359,13 @@ def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusL
             p, code0 = exited[0]
             code: int | None = code0
             if not (p is recorder and code == 0 and listener.done):
-                if listener.error and 'plant' in procs:
-                    p, code = procs['plant'], procs['plant'].popen.poll()
+                master = procs.get(topology.TIME_MASTER)
+                if listener.error and master is not None:
+                    p, code = master, master.popen.poll()
                 return _failure(procs, p, code, listener)
             # the recorder exits by itself once the bag is complete
         if listener.error:
-            plant = procs['plant']
+            plant = procs[topology.TIME_MASTER]
             with contextlib.suppress(subprocess.TimeoutExpired):
                 plant.popen.wait(5.0)
             return _failure(procs, plant, plant.popen.poll(), listener)
@@ -398,7 +403,7 @@ def _wait_recorder(recorder: NodeProcess, timeout: float) -> int | None:
 def _failure(procs: dict[str, NodeProcess], p: NodeProcess, code: int | None,
              listener: StatusListener) -> GraphRun:
     hung = ''
-    if p.name == 'plant':
+    if p.name == topology.TIME_MASTER:
         # The plant's watchdog fired (or it died): name the peers that are not running.
         stopped = [q.name for q in procs.values()
                    if q is not p and q.alive() and q.state() in ('T', 't')]
@@ -406,7 +411,7 @@ def _failure(procs: dict[str, NodeProcess], p: NodeProcess, code: int | None,
             hung = f' (hung: {", ".join(stopped)}, process stopped)'
     _stop_all(procs)
     what = f'exited with code {code}' if code is not None else 'reported a failure'
-    if listener.error and p.name == 'plant':
+    if listener.error and p.name == topology.TIME_MASTER:
         what = 'stopped the run'
     if code is not None and code < 0:
         what = f'was killed by {signal.Signals(-code).name}'
@@ -416,7 +421,7 @@ def _failure(procs: dict[str, NodeProcess], p: NodeProcess, code: int | None,
 
 
 def _stop_all(procs: dict[str, NodeProcess]) -> None:
-    for name in (*STOP_ORDER, 'recorder'):
+    for name in (*STOP_ORDER, topology.RECORDER.name):
         if name in procs:
             procs[name].stop()
 

@@ -8,6 +8,7 @@ A block is the text between ``<!-- BEGIN name -->`` and ``<!-- END name -->``; i
 - ``parameters``: the table of docs/parameters.md (itself generated from core/params.py);
 - ``metrics``: the tables of docs/metrics.md;
 - ``paper_study``: docs/paper_study.md (scripts/reproduce_paper.py);
+- ``topics``: the topic table, from the graph's declaration (cartpend_ros/core/topology.py);
 - ``bench``: bench/results.md (make bench), when it exists.
 """
 
@@ -18,6 +19,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
 
 
 def _after_first_table(text: str) -> str:
@@ -37,7 +39,10 @@ def _strip_title(text: str) -> str:
 
 
 def sources() -> dict[str, str]:
+    from cartpend_ros.core.topology import topic_table
+
     out = {
+        'topics': topic_table(),
         'parameters': _after_first_table((REPO / 'docs' / 'parameters.md').read_text()),
         'metrics': _strip_title((REPO / 'docs' / 'metrics.md').read_text()),
         'paper_study': _after_first_table((REPO / 'docs' / 'paper_study.md').read_text()),

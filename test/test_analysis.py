@@ -23,12 +23,12 @@ from cartpend_ros.analysis.report import lambda_bound, write_report
 from cartpend_ros.analysis.rundir import new_run_dir, write_run_dir
 from cartpend_ros.analysis.table import (
     EXTRA_COLUMNS,
-    RUN_TABLE_COLUMNS,
+    column_order,
     n_weights,
     read_table,
-    table_columns,
     write_table,
 )
+from cartpend_ros.core.columns import BASE_COLUMNS
 from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.params import Experiment
 
@@ -68,9 +68,9 @@ def make_table(n: int = 2000, dt: float = 0.001, n_w: int = 4,
 # --- table ---------------------------------------------------------------------------------
 
 
-def test_table_columns_order() -> None:
-    cols = table_columns(2, ['zzz', 'late', 'reference_input'])
-    assert cols[:13] == list(RUN_TABLE_COLUMNS)
+def test_column_order() -> None:
+    cols = column_order(2, ['zzz', 'late', 'reference_input'])
+    assert cols[:13] == list(BASE_COLUMNS)
     assert cols[13:] == ['w_hat_1', 'w_hat_2', 'reference_input', 'late', 'zzz']
     assert n_weights(cols) == 2
     assert n_weights(['w_hat_1', 'w_hat_3']) == 1
@@ -79,7 +79,7 @@ def test_table_columns_order() -> None:
 def test_table_round_trip_bit_exact(tmp_path: Path) -> None:
     rng = np.random.default_rng(7)
     n = 500
-    names = table_columns(4, EXTRA_COLUMNS)
+    names = column_order(4, EXTRA_COLUMNS)
     cols = {c: rng.standard_normal(n) * 10.0 ** rng.integers(-320, 300, n) for c in names}
     cols['x'][:8] = [5e-324, -5e-324, 2.2250738585072014e-308 / 3, -0.0, 0.0,
                      1.7976931348623157e308, math.pi, 0.1]
@@ -111,11 +111,11 @@ def test_table_other_columns_keep_given_order(tmp_path: Path) -> None:
 @pytest.mark.parametrize(('text', 'match'), [
     ('', 'empty file'),
     ('a,b\n1,2\n', 'lacks column'),
-    (','.join(reversed(RUN_TABLE_COLUMNS)) + '\n' + ','.join(['0'] * 13) + '\n', 'out of order'),
-    (','.join(RUN_TABLE_COLUMNS) + '\n', 'no rows'),
-    (','.join(RUN_TABLE_COLUMNS) + '\n' + ','.join(['0'] * 12) + ',abc\n', 'malformed'),
-    (','.join(RUN_TABLE_COLUMNS) + '\n' + ','.join(['0'] * 12) + '\n', 'malformed|rows have'),
-    (','.join([*RUN_TABLE_COLUMNS, 't']) + '\n' + ','.join(['0'] * 14) + '\n', 'duplicate'),
+    (','.join(reversed(BASE_COLUMNS)) + '\n' + ','.join(['0'] * 13) + '\n', 'out of order'),
+    (','.join(BASE_COLUMNS) + '\n', 'no rows'),
+    (','.join(BASE_COLUMNS) + '\n' + ','.join(['0'] * 12) + ',abc\n', 'malformed'),
+    (','.join(BASE_COLUMNS) + '\n' + ','.join(['0'] * 12) + '\n', 'malformed|rows have'),
+    (','.join([*BASE_COLUMNS, 't']) + '\n' + ','.join(['0'] * 14) + '\n', 'duplicate'),
 ])
 def test_read_table_rejects_malformed(tmp_path: Path, text: str, match: str) -> None:
     path = tmp_path / 'bad.csv'

@@ -17,26 +17,23 @@ from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from cartpend_ros.core import topology
 from cartpend_ros.nodes.messages import (
-    ATTACK_LABELS,
-    CART,
-    JOINTS,
-    STATUS_LABELS,
     FixedJointState,
     clock_bytes,
+    codec,
     decode_joint_state,
-    ismc_labels,
     raw_stamp_ns,
 )
 
-LAYOUTS = [
-    (JOINTS, (2, 2, 2)),
-    (CART, (0, 0, 1)),
-    (ismc_labels(4), (10, 0, 0)),
-    (ismc_labels(9), (15, 0, 0)),
-    (ATTACK_LABELS, (2, 0, 0)),
-    (STATUS_LABELS, (len(STATUS_LABELS), 0, 0)),
-]
+JOINTS = list(topology.JOINTS)
+# every declared JointState layout, the controller's state for 4 and 9 weights
+DECLARED = [(t, n) for t in topology.TOPICS if t.layout is not None
+            for n in ((4, 9) if topology.W_HAT in t.layout.names else (0,))]
+LAYOUTS = [(list(t.layout.expand(n).names), (t.layout.expand(n).position,
+                                             t.layout.expand(n).velocity,
+                                             t.layout.expand(n).effort))
+           for t, n in DECLARED]
 T_NS = 1_234_567_891_234
 
 
@@ -68,6 +65,35 @@ def test_decode_reads_an_rclpy_message_of_the_same_shape(names, counts) -> None:
     msg.position, msg.velocity, msg.effort = vals
     msg.header.stamp.sec, msg.header.stamp.nanosec = 1234, 567_891_234
     assert decode_joint_state(layout, serialize_message(msg)) == (T_NS, *map(tuple, vals))
+
+
+@pytest.mark.parametrize(('topic', 'n'), DECLARED, ids=[f'{t.name}-{n}' for t, n in DECLARED])
+def test_codec_bytes_equal_serialize_message_for_every_declared_layout(topic, n) -> None:
+    layout = topic.layout.expand(n)
+    counts = (layout.position, layout.velocity, layout.effort)
+    vals = _values(counts)
+    msg = JointState()
+    msg.name = list(layout.names)
+    msg.position, msg.velocity, msg.effort = vals
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 1234, 567_891_234
+    fixed = codec(topic, n)
+    ours, theirs = bytearray(fixed.encode(T_NS, *vals)), bytearray(serialize_message(msg))
+    # serialize_message's buffer runs up to 8 bytes past the message (Fast DDS's size bound,
+    # uninitialized), and it leaves the alignment bytes uninitialized; ours are zero
+    assert 0 <= len(theirs) - len(ours) <= 8
+    del theirs[len(ours):]
+    for i in fixed.padding:
+        assert ours[i] == 0
+        ours[i] = theirs[i] = 0
+    assert ours == theirs
+
+
+def test_the_declared_labels_are_the_published_ones() -> None:
+    assert list(topology.ISMC_STATE.layout.expand(2).names) == [
+        'S', 'w_hat_1', 'w_hat_2', 'delta_r_hat', 'lambda_min_M', 'tau_1', 'tau_2', 'tau_3']
+    assert codec(topology.ATTACK_SIGNAL).counts == (2, 0, 0)
+    with pytest.raises(ValueError, match='/clock'):
+        codec(topology.CLOCK_TOPIC)
 
 
 def test_another_shape_is_not_misread() -> None:

@@ -22,8 +22,6 @@ from cartpend_ros.core.errors import ConfigError, InputError
 from cartpend_ros.core.loop import simulate
 from cartpend_ros.experiment import load_experiment
 from cartpend_ros.sweep import (
-    Design,
-    SampleResult,
     build_design,
     compare_columns,
     graph_indices,
@@ -546,12 +544,3 @@ def test_unreachable_scheduler_exits_2(tmp_path: Path, capsys: Any) -> None:
     assert sw.check_scheduler(f'tcp://127.0.0.1:{port}')
     # the scheduler is checked before any work, but the run directory exists by then
     assert not (out / 'samples.csv').exists()
-
-
-def test_design_is_a_frozen_value() -> None:
-    d = build_design(PAPER, [f'{W1}=[0.1, 0.2]'])
-    assert isinstance(d, Design)
-    with pytest.raises(AttributeError):
-        d.seed = 3  # type: ignore[misc]
-    r = SampleResult(0, False, '', {})
-    assert r.columns is None

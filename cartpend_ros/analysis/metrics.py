@@ -21,12 +21,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cartpend_ros.analysis.table import (
-    RUN_TABLE_COLUMNS,
-    STATE_NAMES,
-    n_weights,
-    w_hat_name,
-)
+from cartpend_ros.analysis.table import n_weights
+from cartpend_ros.core.columns import BASE_COLUMNS, STATE_COLUMNS, w_hat_name
 from cartpend_ros.core.errors import InputError
 
 if TYPE_CHECKING:
@@ -36,7 +32,7 @@ F64 = NDArray[np.float64]
 
 NAN = float('nan')
 
-ERROR_NAMES: tuple[str, ...] = tuple(f'e_{s}' for s in STATE_NAMES)
+ERROR_NAMES: tuple[str, ...] = tuple(f'e_{s}' for s in STATE_COLUMNS)
 """Names of the tracking errors e_1 ... e_4: e_x, e_theta, e_x_dot, e_theta_dot."""
 
 _ERROR_UNITS = {'e_x': 'm', 'e_theta': 'rad', 'e_x_dot': 'm/s', 'e_theta_dot': 'rad/s'}
@@ -187,7 +183,7 @@ def error_matrix(columns: Mapping[str, np.ndarray]) -> F64:
     """The tracking error e = [q - q_d; q_dot - q_dot_d] of every row, (n, 4)."""
     return np.column_stack([np.asarray(columns[s], dtype=np.float64)
                             - np.asarray(columns[f'{s}_ref'], dtype=np.float64)
-                            for s in STATE_NAMES])
+                            for s in STATE_COLUMNS])
 
 
 def weight_matrix(columns: Mapping[str, np.ndarray]) -> F64:
@@ -252,7 +248,7 @@ def compute_metrics(columns: Mapping[str, np.ndarray], exp: Experiment, *,
     InputError
         A base column is missing, or the columns differ in length, or the table is empty.
     """
-    missing = [c for c in RUN_TABLE_COLUMNS if c not in columns]
+    missing = [c for c in BASE_COLUMNS if c not in columns]
     if missing:
         msg = f'run table lacks column(s) {", ".join(missing)}'
         raise InputError(msg)
@@ -279,7 +275,7 @@ def compute_metrics(columns: Mapping[str, np.ndarray], exp: Experiment, *,
     m['dt'] = dt
     m['duration'] = duration
     m['settle_time'] = float(settle_time)
-    core = [*RUN_TABLE_COLUMNS, *(w_hat_name(i) for i in range(1, n_w + 1))]
+    core = [*BASE_COLUMNS, *(w_hat_name(i) for i in range(1, n_w + 1))]
     finite_rows = np.all(np.isfinite(np.column_stack([col[c] for c in core])), axis=1)
     m['nonfinite_rows'] = float(n - int(np.count_nonzero(finite_rows)))
 

@@ -31,27 +31,16 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from cartpend_ros.core.columns import BASE_COLUMNS, REALTIME_COLUMNS, SIM_EXTRA_COLUMNS
+from cartpend_ros.core.columns import BASE_COLUMNS, REALTIME_COLUMNS, SIM_EXTRA_COLUMNS, w_hat_name
 from cartpend_ros.core.errors import InputError
 
 F64 = NDArray[np.float64]
 
-RUN_TABLE_COLUMNS: tuple[str, ...] = BASE_COLUMNS
-"""The base columns, before ``w_hat_1 ... w_hat_n``."""
-
 EXTRA_COLUMNS: tuple[str, ...] = SIM_EXTRA_COLUMNS + REALTIME_COLUMNS
 """Optional columns after the weights, in this order."""
 
-STATE_NAMES: tuple[str, ...] = ('x', 'theta', 'x_dot', 'theta_dot')
-"""Plant state components, the order of the error e = [e_1, e_2, e_3, e_4]."""
-
 _W_HAT = re.compile(r'^w_hat_([1-9][0-9]*)$')
 _FMT = '%.17g'
-
-
-def w_hat_name(i: int) -> str:
-    """Column name of the i-th weight estimate, 1-based: ``w_hat_1``."""
-    return f'w_hat_{i}'
 
 
 def column_order(n_weights: int, extras: Iterable[str] = ()) -> list[str]:
@@ -74,7 +63,7 @@ def column_order(n_weights: int, extras: Iterable[str] = ()) -> list[str]:
     given = list(dict.fromkeys(extras))
     known = [c for c in EXTRA_COLUMNS if c in given]
     others = [c for c in given if c not in EXTRA_COLUMNS]
-    return [*RUN_TABLE_COLUMNS, *(w_hat_name(i) for i in range(1, n_weights + 1)), *known,
+    return [*BASE_COLUMNS, *(w_hat_name(i) for i in range(1, n_weights + 1)), *known,
             *others]
 
 
@@ -102,7 +91,7 @@ def write_table(path: str | Path, columns: Mapping[str, np.ndarray]) -> Path:
     ----------
     path : file to write (replaced if it exists; the run directory guards against overwriting).
     columns : column name -> 1-D array, all of one length n (one value per control step).
-        Must hold every column of :data:`RUN_TABLE_COLUMNS`; booleans and integers are written
+        Must hold every column of :data:`BASE_COLUMNS`; booleans and integers are written
         as floats (0/1).
 
     Returns
@@ -118,7 +107,7 @@ def write_table(path: str | Path, columns: Mapping[str, np.ndarray]) -> Path:
     """
     path = Path(path)
     names = list(columns)
-    missing = [c for c in RUN_TABLE_COLUMNS if c not in names]
+    missing = [c for c in BASE_COLUMNS if c not in names]
     if missing:
         msg = f'{path}: run table lacks column(s) {", ".join(missing)}'
         raise InputError(msg)
@@ -178,11 +167,11 @@ def read_table(path: str | Path) -> dict[str, F64]:
     if dup:
         msg = f'{path}: duplicate column(s) {", ".join(dup)}'
         raise InputError(msg)
-    if tuple(header[:len(RUN_TABLE_COLUMNS)]) != RUN_TABLE_COLUMNS:
-        missing = [c for c in RUN_TABLE_COLUMNS if c not in header]
+    if tuple(header[:len(BASE_COLUMNS)]) != BASE_COLUMNS:
+        missing = [c for c in BASE_COLUMNS if c not in header]
         what = (f'lacks column(s) {", ".join(missing)}' if missing else
                 'has the base columns out of order')
-        msg = f'{path}: not a run table: it {what} (expected {", ".join(RUN_TABLE_COLUMNS)} first)'
+        msg = f'{path}: not a run table: it {what} (expected {", ".join(BASE_COLUMNS)} first)'
         raise InputError(msg)
     try:
         with warnings.catch_warnings():

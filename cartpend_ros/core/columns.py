@@ -37,9 +37,19 @@ REALTIME_COLUMNS: tuple[str, ...] = (
 """Columns of realtime runs only, after the others."""
 
 
+def w_hat_name(i: int) -> str:
+    """Column (and label) of the i-th weight estimate, 1-based as in the paper: ``w_hat_1``."""
+    return f'w_hat_{i}'
+
+
+def weight_columns(n: int) -> tuple[str, ...]:
+    """``w_hat_1 ... w_hat_n``."""
+    return tuple(w_hat_name(i + 1) for i in range(n))
+
+
 def table_columns(n: int) -> tuple[str, ...]:
     """Run-table column names of a simulated or lockstep run with n weights."""
-    return BASE_COLUMNS + tuple(f'w_hat_{i + 1}' for i in range(n)) + SIM_EXTRA_COLUMNS
+    return BASE_COLUMNS + weight_columns(n) + SIM_EXTRA_COLUMNS
 
 
 # Positions in a row of table_columns(n): base columns directly, the weights from COL_W_HAT,

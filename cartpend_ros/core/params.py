@@ -15,6 +15,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from cartpend_ros.core.topology import EFFORT
+
 NODE_NAMES = ('plant', 'ismc_controller', 'fdi_attacker', 'recorder')
 
 # The names of each choice that selects a formula of the compiled core: declared here, where the
@@ -119,7 +121,7 @@ class PlantParams:
                             doc='uncertainty added to c_M in the plant only')
     disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
     effort_timeout: float = param(2.0, unit='s', doc='lockstep watchdog: wall time to wait for '
-                                  '/effort of a step', lo=0.0, lo_open=True, hi=3600.0)
+                                  f'{EFFORT.name} of a step', lo=0.0, lo_open=True, hi=3600.0)
     missed_limit: int = param(50, doc='realtime: late or missing commands in a row before the '
                               'safe action', lo=1)
     safe_action: str = param('zero', doc='realtime: force applied after missed_limit misses',

@@ -3,17 +3,26 @@
 The ROS 2 nodes are thin adapters over these classes; each method calls exactly the compiled
 function :mod:`cartpend_ros.core.loop` calls at the same point of a step, with the same
 arguments, so the graph in lockstep mode reproduces :func:`~cartpend_ros.core.loop.simulate`
-bit for bit (``test/test_core_runtime.py`` checks it without ROS).
+bit for bit (test/test_core_runtime.py checks it without ROS).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 
-from cartpend_ros.core.attacks import A_NOISE, ATTACK_CODES, attack_step, pack_attack
+from cartpend_ros.core.attacks import attack_noise, attack_step, pack_attack
 from cartpend_ros.core.ismc import (
     N_OUT,
+    O_DR,
+    O_LMIN,
+    O_S,
+    O_TAU1,
+    O_TAU2,
+    O_TAU3,
+    O_U,
     P_FF,
     controller_step,
     pack_controller,
@@ -23,17 +32,18 @@ from cartpend_ros.core.ismc import (
 from cartpend_ros.core.model import LINEAR, MODEL_CODES, plant_coefficients, rk4_step
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.signals import (
-    DIST_NOISE,
-    STREAM_ATTACK,
-    STREAM_DISTURBANCE,
     disturbance,
-    noise_sequence,
+    disturbance_noise,
     pack_disturbance,
     pack_reference,
     reference_input,
 )
 
 F64 = NDArray[np.float64]
+
+REPORTED_OUTPUTS = {'S': O_S, 'delta_r_hat': O_DR, 'lambda_min_M': O_LMIN, 'tau_1': O_TAU1,
+                    'tau_2': O_TAU2, 'tau_3': O_TAU3}
+"""Label of a reported controller output -> its slot in the step's output vector."""
 
 
 class ReferenceModel:
@@ -70,8 +80,7 @@ class PlantSim:
         self.dt = exp.dt_ns / 1e9
         self.x = np.array(exp.e0, dtype=np.float64)
         self.ref = ReferenceModel(exp)
-        self.noise = (noise_sequence(exp.seed, STREAM_DISTURBANCE, n_steps)
-                      if self.dp[0] == DIST_NOISE else np.zeros(0))
+        self.noise = disturbance_noise(exp, n_steps)
         self._k = np.empty(20)  # RK4 scratch
 
     def disturbance(self, k: int, t: float) -> float:
@@ -117,8 +126,29 @@ class ControllerRuntime:
         T = self.ref.input(t)
         controller_step(k, self.e, self.cp, self.act.kind, self.act.centers, self.act.width,
                         self.cs, self.scratch, self.out, True)
-        u = float(self.out[0])
+        u = float(self.out[O_U])
         return ((T + u) if self.feedforward else u), T
+
+    def reporter(self, labels: Sequence[str]) -> Callable[[], list[float]]:
+        """A function returning, after each :meth:`step`, the values named by ``labels``
+        (``w_hat_1 ... w_hat_n`` or a label of :data:`REPORTED_OUTPUTS`), in that order."""
+        weights = {f'w_hat_{i + 1}': i for i in range(self.n)}
+        picks: list[tuple[bool, int]] = []
+        for label in labels:
+            if label in weights:
+                picks.append((True, weights[label]))
+            elif label in REPORTED_OUTPUTS:
+                picks.append((False, REPORTED_OUTPUTS[label]))
+            else:
+                msg = f'the controller reports no value called {label!r}'
+                raise KeyError(msg)
+        out, w_hat = self.out, self.w_hat
+
+        def report() -> list[float]:
+            o, w = out.tolist(), w_hat.tolist()
+            return [w[i] if is_w else o[i] for is_w, i in picks]
+
+        return report
 
     def advance_reference(self, T: float) -> None:
         """Advance the reference model to t_(k+1)."""
@@ -133,9 +163,7 @@ class AttackerRuntime:
         self.ap = setup.ap
         self.act = setup.act
         self.ast = setup.as0.copy()
-        self.noise = (noise_sequence(exp.seed, STREAM_ATTACK, n_steps)
-                      if ATTACK_CODES[exp.fdi_attacker.attack.type] == A_NOISE
-                      else np.zeros(0))
+        self.noise = attack_noise(exp, n_steps)
         self.psi = np.empty(max(self.act.n, 1))
         self.out = np.empty(2)
         self.e = np.empty(4)

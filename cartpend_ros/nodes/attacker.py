@@ -13,24 +13,18 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from sensor_msgs.msg import JointState
 
+from cartpend_ros.core import topology
 from cartpend_ros.core.runtime import AttackerRuntime
-from cartpend_ros.nodes.common import DATA_QOS, GraphNode, run_node
-from cartpend_ros.nodes.messages import (
-    ATTACK_LABELS,
-    CART,
-    JOINTS,
-    FixedJointState,
-    decode_joint_state,
-)
+from cartpend_ros.nodes.common import GraphNode, run_node
+from cartpend_ros.nodes.messages import codec, decode_joint_state
 
 
 class AttackerNode(GraphNode):
     """FDI attacker node (see module docstring)."""
 
     def __init__(self, argv: Sequence[str]) -> None:
-        super().__init__('fdi_attacker', argv)
+        super().__init__(topology.ATTACKER.name, argv)
         self.att = AttackerRuntime(self.exp, self.n_steps)
         self.dt_ns = self.exp.dt_ns
         self.states: dict[int, tuple[float, float, float, float]] = {}
@@ -39,25 +33,16 @@ class AttackerNode(GraphNode):
         self.next_k = 0
         self.x = np.empty(4)
         self.r = np.empty(4)
-        self.state_layout = FixedJointState(JOINTS, 2, 2, 2)  # /joint_states and /reference
-        self.cmd_layout = FixedJointState(CART, 0, 0, 1)  # /effort_cmd and /effort
-        self.signal_layout = FixedJointState(ATTACK_LABELS, 2)
-        self.effort_pub = self.create_publisher(JointState, '/effort', DATA_QOS)
-        self.signal_pub = self.create_publisher(JointState, '/attack/signal', DATA_QOS)
-        subs = [
-            self.create_subscription(JointState, '/joint_states', self.on_state, DATA_QOS,
-                                     raw=True),
-            self.create_subscription(JointState, '/reference', self.on_reference, DATA_QOS,
-                                     raw=True),
-            self.create_subscription(JointState, '/effort_cmd', self.on_command, DATA_QOS,
-                                     raw=True),
-        ]
-        R = int(self.with_recorder)
-        self.expect_subscribers(self.effort_pub, 1 + R)
-        self.expect_subscribers(self.signal_pub, R)
-        for s in subs:
-            self.expect_publisher(s)
-        self.subs = subs
+        self.state_layout = codec(topology.JOINT_STATES)
+        self.ref_layout = codec(topology.REFERENCE)
+        self.cmd_layout = codec(topology.EFFORT_CMD)
+        self.effort_layout = codec(topology.EFFORT)
+        self.signal_layout = codec(topology.ATTACK_SIGNAL)
+        self.effort_pub = self.publisher(topology.EFFORT)
+        self.signal_pub = self.publisher(topology.ATTACK_SIGNAL)
+        self.subs = [self.subscription(topology.JOINT_STATES, self.on_state),
+                     self.subscription(topology.REFERENCE, self.on_reference),
+                     self.subscription(topology.EFFORT_CMD, self.on_command)]
         # Warm the compiled step up on a throwaway copy (see the controller).
         AttackerRuntime(self.exp, 1).step(0, np.zeros(4), np.zeros(4), 0.0)
         self.start_readiness()
@@ -68,7 +53,7 @@ class AttackerNode(GraphNode):
         self.try_join()
 
     def on_reference(self, data: bytes) -> None:
-        t_ns, p, v, _ = decode_joint_state(self.state_layout, data)
+        t_ns, p, v, _ = decode_joint_state(self.ref_layout, data)
         self.refs[t_ns] = (p[0], p[1], v[0], v[1])
         self.try_join()
 
@@ -93,7 +78,7 @@ class AttackerNode(GraphNode):
                 self.finish(1, f'non-finite attacked force at step {k} '
                             f'(t = {t_ns / 1e9:.9g} s): not forwarded')
                 return
-            self.effort_pub.publish(self.cmd_layout.encode(t_ns, (), (), (tau,)))
+            self.effort_pub.publish(self.effort_layout.encode(t_ns, (), (), (tau,)))
             self.signal_pub.publish(self.signal_layout.encode(t_ns, (sigma, float(active))))
             self.next_k = k + 1
 

@@ -1,11 +1,12 @@
-"""What the four nodes share: experiment loading, QoS, the readiness handshake, shutdown.
+"""What the nodes share: experiment loading, QoS, endpoints, the readiness handshake, shutdown.
 
 Readiness (interfaces.md, lockstep protocol): no step may be published before every
 publisher and subscription of the graph has matched its peers, the recorder's included. Each
-node checks its own endpoints from both sides (its subscriptions see a publisher; its
-publishers see as many subscribers as the graph has for that topic) and then announces its name
-on ``/graph/ready`` (transient-local, so a late plant still hears it). The plant, the time
-master, starts step 0 once it has heard every peer and its own endpoints have matched.
+node creates its endpoints from the graph's declaration (:mod:`cartpend_ros.core.topology`),
+which also says how many peers each must see for the nodes present; once they have matched it
+announces its name on ``/graph/ready`` (transient-local, so a late plant still hears it). The
+plant, the time master, starts step 0 once it has heard every peer and its own endpoints have
+matched.
 
 Runtime parameters that are not part of the experiment: ``graph.attacker`` (bool, default true;
 false when the controller publishes ``/effort`` itself) and ``graph.recorder`` (bool, default
@@ -18,10 +19,12 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import importlib
 import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from functools import cache
 from typing import Any
 
 import rclpy
@@ -31,23 +34,40 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.task import Future
 from std_msgs.msg import String
 
+from cartpend_ros.core import topology
 from cartpend_ros.core.errors import CartpendError, InputError
 from cartpend_ros.core.params import Experiment
-from cartpend_ros.nodes.messages import READY_TOPIC
+from cartpend_ros.core.topology import Graph, Qos, Topic
 
-# Reliable and keep-all: a slow subscriber (the recorder) slows the loop instead of losing data.
-DATA_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL,
-                      durability=DurabilityPolicy.VOLATILE)
-LATCHED_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_LAST, depth=16,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# /plant/status: latched for late joiners, and deep enough for a per-step status at 1 kHz
-# (realtime) when a reader lags behind.
-STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                        history=HistoryPolicy.KEEP_LAST, depth=5000,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RUNTIME_PARAMETERS = ('use_sim_time', 'graph.attacker', 'graph.recorder', 'graph.name',
                       'graph.supervised')
+
+
+@cache
+def ros_qos(q: Qos) -> QoSProfile:
+    """rclpy's profile for a declared QoS."""
+    history = HistoryPolicy.KEEP_ALL if q.history == 'keep_all' else HistoryPolicy.KEEP_LAST
+    durability = (DurabilityPolicy.TRANSIENT_LOCAL if q.durability == 'transient_local'
+                  else DurabilityPolicy.VOLATILE)
+    reliability = ReliabilityPolicy.RELIABLE if q.reliable else ReliabilityPolicy.BEST_EFFORT
+    if history == HistoryPolicy.KEEP_ALL:
+        return QoSProfile(reliability=reliability, history=history, durability=durability)
+    return QoSProfile(reliability=reliability, history=history, depth=q.depth,
+                      durability=durability)
+
+
+def _qos_of(topic: Topic) -> QoSProfile:
+    if topic.qos is None:
+        msg = f'{topic.name} is written into the bag, not published'
+        raise ValueError(msg)
+    return ros_qos(topic.qos)
+
+
+@cache
+def message_class(type_name: str) -> Any:
+    """The rclpy message class of ``pkg/msg/Name``."""
+    pkg, _, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)
 
 
 def params_files(argv: Sequence[str]) -> list[str]:
@@ -59,7 +79,8 @@ def params_files(argv: Sequence[str]) -> list[str]:
     return out
 
 
-def _plain(v: Any) -> Any:
+def _parameter_value(v: Any) -> Any:
+    """A parameter's value as the loader takes it (arrays as lists)."""
     if isinstance(v, (str, bool, int, float)):
         return v
     return list(v)
@@ -134,30 +155,47 @@ def set_background(niceness: int) -> None:
 
 
 class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
-    """Base of the four nodes: validated experiment, readiness handshake, exit code."""
+    """Base of the nodes: validated experiment, declared endpoints, readiness, exit code."""
 
-    # Realtime mode: 'critical' nodes (on the plant -> controller -> attacker -> plant path)
-    # run under SCHED_FIFO at the experiment's rt_priority; 'background' ones (the recorder)
-    # at BACKGROUND_NICE, so they use what the critical path leaves of the CPU.
-    realtime_role = 'critical'
-    BACKGROUND_NICE = 10
+    BACKGROUND_NICE = 10  # realtime mode: the niceness of 'background' seats (the recorder)
 
     def __init__(self, node_name: str, argv: Sequence[str]) -> None:
         super().__init__(node_name, allow_undeclared_parameters=True,
                          automatically_declare_parameters_from_overrides=True)
+        self.seat = topology.node(node_name)
         self.exit_code: int | None = None
         self.done = Future()
         self.with_attacker = bool(self._runtime('graph.attacker', True))
         self.with_recorder = bool(self._runtime('graph.recorder', True))
         self.supervised = bool(self._runtime('graph.supervised', False))
+        self.graph = Graph.of(attacker=self.with_attacker, recorder=self.with_recorder,
+                              supervised=self.supervised)
         self.exp, self.file_experiment = self._load_experiment(node_name, argv)
         self.n_steps = self.exp.n_steps()
         self._ready_checks: list[tuple[str, Callable[[], int], int]] = []
-        self._ready_pub = self.create_publisher(String, READY_TOPIC, LATCHED_QOS)
+        self._ready_pub = self.create_publisher(String, topology.READY.name,
+                                                ros_qos(topology.READY.qos))
         self._ready_timer: Any = None
         self._ready_sent = False
         self._waiting_logged = 0
         self._sched_logged = False
+
+    # -- endpoints --------------------------------------------------------------------------
+    def publisher(self, topic: Topic) -> Any:
+        """A publisher on a declared topic (its type and QoS), with its readiness check."""
+        pub = self.create_publisher(message_class(topic.type), topic.name, _qos_of(topic))
+        self.expect_subscribers(pub, self.graph.expected_subscribers(pub.topic_name))
+        return pub
+
+    def subscription(self, topic: Topic, callback: Callable[[Any], None], *, raw: bool = True,
+                     node: Any = None) -> Any:
+        """A subscription to a declared topic (raw CDR bytes unless ``raw=False``), with its
+        readiness check; on ``node`` instead of this node if given."""
+        owner = self if node is None else node
+        sub = owner.create_subscription(message_class(topic.type), topic.name, callback,
+                                        _qos_of(topic), raw=raw)
+        self.expect_publisher(sub, self.graph.expected_publishers(sub.topic_name))
+        return sub
 
     # -- scheduling -----------------------------------------------------------------------
     def tune_process(self) -> None:
@@ -169,7 +207,7 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
             return
         first = not self._sched_logged
         self._sched_logged = True
-        if self.realtime_role == 'background':
+        if self.seat.realtime == 'background':
             set_background(self.BACKGROUND_NICE)
             if first:
                 self.get_logger().info(f'realtime: background, nice {self.BACKGROUND_NICE}')
@@ -195,7 +233,7 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         for path in params_files(argv):
             whole = load_experiment(path)  # validates the whole file, every node's section
         names = self.list_parameters([], 0).names
-        values = {n: _plain(self.get_parameter(n).value) for n in names
+        values = {n: _parameter_value(self.get_parameter(n).value) for n in names
                   if n not in RUNTIME_PARAMETERS}
         name = str(self._runtime('graph.name', whole.name if whole is not None else 'experiment'))
         if whole is not None:

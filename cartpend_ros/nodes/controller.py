@@ -14,43 +14,33 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from sensor_msgs.msg import JointState
 
+from cartpend_ros.core import topology
 from cartpend_ros.core.runtime import ControllerRuntime
-from cartpend_ros.nodes.common import DATA_QOS, GraphNode, run_node
-from cartpend_ros.nodes.messages import (
-    CART,
-    JOINTS,
-    FixedJointState,
-    decode_joint_state,
-    ismc_labels,
-)
+from cartpend_ros.nodes.common import GraphNode, run_node
+from cartpend_ros.nodes.messages import codec, decode_joint_state
 
 
 class ControllerNode(GraphNode):
     """Controller node (see module docstring)."""
 
     def __init__(self, argv: Sequence[str]) -> None:
-        super().__init__('ismc_controller', argv)
+        super().__init__(topology.CONTROLLER.name, argv)
         self.ctrl = ControllerRuntime(self.exp)
         self.dt_ns = self.exp.dt_ns
         self.k = 0
         self.x = np.empty(4)
-        self.js_layout = FixedJointState(JOINTS, 2, 2, 2)
-        self.ref_layout = FixedJointState(JOINTS, 2, 2, 2)
-        self.cmd_layout = FixedJointState(CART, 0, 0, 1)
-        labels = ismc_labels(self.ctrl.n)
-        self.state_layout = FixedJointState(labels, len(labels))
-        self.ref_pub = self.create_publisher(JointState, '/reference', DATA_QOS)
-        self.cmd_pub = self.create_publisher(JointState, '/effort_cmd', DATA_QOS)
-        self.state_pub = self.create_publisher(JointState, '/ismc/state', DATA_QOS)
-        self.js_sub = self.create_subscription(JointState, '/joint_states', self.on_state,
-                                               DATA_QOS, raw=True)
-        R = int(self.with_recorder)
-        self.expect_subscribers(self.ref_pub, int(self.with_attacker) + R)
-        self.expect_subscribers(self.cmd_pub, 1 + R)  # attacker, or the plant when remapped
-        self.expect_subscribers(self.state_pub, R)
-        self.expect_publisher(self.js_sub)
+        self.js_layout = codec(topology.JOINT_STATES)
+        self.ref_layout = codec(topology.REFERENCE)
+        self.cmd_layout = codec(topology.EFFORT_CMD)
+        state = topology.ISMC_STATE.layout
+        assert state is not None
+        self.state_layout = codec(topology.ISMC_STATE, self.ctrl.n)
+        self.report = self.ctrl.reporter(state.expand(self.ctrl.n).names)
+        self.ref_pub = self.publisher(topology.REFERENCE)
+        self.cmd_pub = self.publisher(topology.EFFORT_CMD)
+        self.state_pub = self.publisher(topology.ISMC_STATE)
+        self.js_sub = self.subscription(topology.JOINT_STATES, self.on_state)
         # Load the compiled step (numba cache) now, on a throwaway copy, not in the first
         # callback: the plant's watchdog would count it against plant.effort_timeout.
         ControllerRuntime(self.exp).step(0, 0.0, np.array(self.exp.e0, dtype=np.float64))
@@ -62,7 +52,7 @@ class ControllerNode(GraphNode):
         t_ns, pos, vel, _ = decode_joint_state(self.js_layout, data)
         k = self.k
         if t_ns != k * self.dt_ns:
-            self.finish(1, f'/joint_states stamped {t_ns} ns, expected step {k} '
+            self.finish(1, f'{self.js_sub.topic_name} stamped {t_ns} ns, expected step {k} '
                         f'({k * self.dt_ns} ns): a sample was lost or reordered')
             return
         x = self.x
@@ -70,16 +60,13 @@ class ControllerNode(GraphNode):
         x[2], x[3] = vel[0], vel[1]
         t = t_ns / 1e9
         tau_cmd, T = self.ctrl.step(k, t, x)
-        out = self.ctrl.out
         if not math.isfinite(tau_cmd):
             self.finish(1, f'non-finite control at step {k} (t = {t:.9g} s): not published')
             return
         if k == 0:
             self.publish_reference(0, T)
         self.cmd_pub.publish(self.cmd_layout.encode(t_ns, (), (), (tau_cmd,)))
-        o = out.tolist()
-        self.state_pub.publish(self.state_layout.encode(
-            t_ns, [o[4], *self.ctrl.w_hat.tolist(), o[6], o[7], o[1], o[2], o[3]]))
+        self.state_pub.publish(self.state_layout.encode(t_ns, self.report()))
         self.ctrl.advance_reference(T)
         self.k = k + 1
         if self.k < self.n_steps:

@@ -1,8 +1,8 @@
 """The only place that knows how core arrays become ROS messages and back.
 
-Every message of step k carries header.stamp = t_k = k dt_ns (integer nanoseconds). Joint names
-are ``cart_slider`` (prismatic) and ``pendulum_joint`` (revolute). A *labelled vector* is a
-``sensor_msgs/JointState`` whose ``name`` holds labels and ``position`` the values.
+Every message of step k carries header.stamp = t_k = k dt_ns (integer nanoseconds). The shapes
+(joint names, labels, array lengths) are those of :mod:`cartpend_ros.core.topology`;
+:func:`codec` makes the fixed-layout encoder/decoder of a declared topic.
 """
 
 from __future__ import annotations
@@ -13,35 +13,7 @@ from collections.abc import Sequence
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
-JOINTS = ['cart_slider', 'pendulum_joint']
-CART = ['cart_slider']
-ATTACK_LABELS = ['sigma', 'active']
-STATUS_LABELS = ['step', 'n_steps', 'done', 'late', 'missing', 'safe_action', 'latency',
-                 'error']
-
-# Topic name -> message type name, for the recorder and the bag reader.
-TOPICS = {
-    '/joint_states': 'sensor_msgs/msg/JointState',
-    '/clock': 'rosgraph_msgs/msg/Clock',
-    '/reference': 'sensor_msgs/msg/JointState',
-    '/effort_cmd': 'sensor_msgs/msg/JointState',
-    '/effort': 'sensor_msgs/msg/JointState',
-    '/attack/signal': 'sensor_msgs/msg/JointState',
-    '/ismc/state': 'sensor_msgs/msg/JointState',
-    '/plant/status': 'sensor_msgs/msg/JointState',
-}
-# Topics that carry exactly one message per step in a complete lockstep run.
-PER_STEP_TOPICS = ('/joint_states', '/clock', '/reference', '/effort_cmd', '/effort',
-                   '/attack/signal', '/ismc/state')
-EXPERIMENT_TOPIC = '/experiment'
-READY_TOPIC = '/graph/ready'
-PROGRESS_TOPIC = '/recorder/progress'  # std_msgs/Int64: steps fully recorded
-
-
-def ismc_labels(n: int) -> list[str]:
-    """Labels of ``/ismc/state`` for n weights."""
-    return (['S'] + [f'w_hat_{i + 1}' for i in range(n)]
-            + ['delta_r_hat', 'lambda_min_M', 'tau_1', 'tau_2', 'tau_3'])
+from cartpend_ros.core.topology import Layout, Topic
 
 
 def stamp_ns(stamp: Time) -> int:
@@ -68,8 +40,12 @@ class FixedJointState:
                  n_effort: int = 0) -> None:
         body = bytearray()
 
+        padding: list[int] = []
+
         def align(n: int) -> None:
-            body.extend(b'\0' * ((-len(body)) % n))
+            fill = (-len(body)) % n
+            padding.extend(range(len(_CDR_LE) + len(body), len(_CDR_LE) + len(body) + fill))
+            body.extend(b'\0' * fill)
 
         body += _STAMP.pack(0, 0)
         body += struct.pack('<I', 1) + b'\0'  # header.frame_id = ''
@@ -97,6 +73,7 @@ class FixedJointState:
             body += b'\0' * (8 * count)
         self.template = _CDR_LE + bytes(body)
         self.size = len(self.template)
+        self.padding = tuple(padding)  # offsets of the alignment bytes (zero here)
 
     def encode(self, t_ns: int, position: Sequence[float] = (), velocity: Sequence[float] = (),
                effort: Sequence[float] = ()) -> bytes:
@@ -121,6 +98,19 @@ class FixedJointState:
         p, v, e = (st.unpack_from(data, off) for st, off in zip(self.structs, self.offsets,
                                                                  strict=True))
         return sec * 1_000_000_000 + nsec, p, v, e
+
+
+def codec(topic: Topic, n_weights: int = 0) -> FixedJointState:
+    """The fixed-layout codec of a declared JointState topic (``w_hat_*`` expanded to n)."""
+    if topic.layout is None:
+        msg = f'{topic.name} ({topic.type}) has no fixed JointState layout'
+        raise ValueError(msg)
+    return layout_codec(topic.layout.expand(n_weights))
+
+
+def layout_codec(layout: Layout) -> FixedJointState:
+    """The fixed-layout codec of ``layout``."""
+    return FixedJointState(layout.names, layout.position, layout.velocity, layout.effort)
 
 
 def decode_joint_state(layout: FixedJointState, data: bytes

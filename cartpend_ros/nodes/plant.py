@@ -19,29 +19,12 @@ from collections.abc import Sequence
 
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Int64, String
 
+from cartpend_ros.core import topology
 from cartpend_ros.core.runtime import PlantSim
-from cartpend_ros.nodes.common import (
-    DATA_QOS,
-    LATCHED_QOS,
-    STATUS_QOS,
-    CpuLatencyRequest,
-    GraphNode,
-    run_node,
-)
-from cartpend_ros.nodes.messages import (
-    CART,
-    JOINTS,
-    PROGRESS_TOPIC,
-    READY_TOPIC,
-    STATUS_LABELS,
-    FixedJointState,
-    clock_bytes,
-    decode_joint_state,
-)
+from cartpend_ros.nodes.common import CpuLatencyRequest, GraphNode, run_node
+from cartpend_ros.nodes.messages import clock_bytes, codec, decode_joint_state
 
 PROGRESS_EVERY = 1000  # steps between progress reports on /plant/status (lockstep)
 # Lockstep flow control: the plant holds step k back while the recorder has recorded fewer than
@@ -56,34 +39,25 @@ class PlantNode(GraphNode):
     """Plant simulator node (see module docstring)."""
 
     def __init__(self, argv: Sequence[str]) -> None:
-        super().__init__('plant', argv)
+        super().__init__(topology.PLANT.name, argv)
         exp = self.exp
         self.dt_ns = exp.dt_ns
         self.sim = PlantSim(exp, self.n_steps)
         self.realtime = exp.mode == 'realtime'
         self.k = 0  # the step whose state was published last
         self.applied = 0.0  # force applied over the previous step
-        self.js_layout = FixedJointState(JOINTS, 2, 2, 2)
-        self.effort_layout = FixedJointState(CART, 0, 0, 1)
-        self.status_layout = FixedJointState(STATUS_LABELS, len(STATUS_LABELS))
-        self.js_pub = self.create_publisher(JointState, '/joint_states', DATA_QOS)
-        self.clock_pub = self.create_publisher(Clock, '/clock', DATA_QOS)
-        self.status_pub = self.create_publisher(JointState, '/plant/status', STATUS_QOS)
-        self.effort_sub = self.create_subscription(JointState, '/effort', self.on_effort,
-                                                   DATA_QOS, raw=True)
-        self.peers = {'ismc_controller'}
-        if self.with_attacker:
-            self.peers.add('fdi_attacker')
-        if self.with_recorder:
-            self.peers.add('recorder')
+        self.js_layout = codec(topology.JOINT_STATES)
+        self.effort_layout = codec(topology.EFFORT)
+        self.status_layout = codec(topology.PLANT_STATUS)
+        assert topology.PLANT_STATUS.layout is not None
+        self.status_labels = topology.PLANT_STATUS.layout.names
+        self.js_pub = self.publisher(topology.JOINT_STATES)
+        self.clock_pub = self.publisher(topology.CLOCK_TOPIC)
+        self.status_pub = self.publisher(topology.PLANT_STATUS)
+        self.effort_sub = self.subscription(topology.EFFORT, self.on_effort)
+        self.peers = self.graph.peers()
         self.heard: set[str] = set()
-        self.ready_sub = self.create_subscription(String, READY_TOPIC, self.on_peer_ready,
-                                                  LATCHED_QOS)
-        self.expect_subscribers(self.js_pub, 1 + int(self.with_attacker) + int(self.with_recorder))
-        self.expect_subscribers(self.clock_pub, int(self.with_recorder))
-        self.expect_subscribers(self.status_pub,
-                                int(self.with_recorder) + int(self.supervised))
-        self.expect_publisher(self.effort_sub)
+        self.ready_sub = self.subscription(topology.READY, self.on_peer_ready, raw=False)
         self.steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.started = False
         self.cpu_latency: CpuLatencyRequest | None = None
@@ -101,8 +75,7 @@ class PlantNode(GraphNode):
         self.held_back = False
         self.last_progress = time.monotonic()
         self.t_first = time.monotonic()
-        self.progress_sub = self.create_subscription(Int64, PROGRESS_TOPIC, self.on_progress,
-                                                     LATCHED_QOS)
+        self.progress_sub = self.subscription(topology.PROGRESS, self.on_progress, raw=False)
         # Warm the compiled integrator up on a throwaway copy: the first step must not count
         # its loading against the watchdog.
         PlantSim(exp, 1).advance(0, 0.0, 0.0)
@@ -161,14 +134,16 @@ class PlantNode(GraphNode):
             return
         if len(effort) < 1 or not math.isfinite(effort[0]):
             self.publish_status(error=True)
-            self.finish(1, f'/effort of t = {t_ns / 1e9:.9g} s is not a finite force')
+            self.finish(1, f'{self.effort_sub.topic_name} of t = {t_ns / 1e9:.9g} s is not a '
+                        'finite force')
             return
         if self.realtime:
             self.on_effort_realtime(t_ns, float(effort[0]))
             return
         if t_ns != self.k * self.dt_ns or self.k >= self.n_steps:
             self.stray += 1
-            self.get_logger().warning(f'ignored /effort stamped {t_ns} ns at step {self.k}')
+            self.get_logger().warning(f'ignored {self.effort_sub.topic_name} stamped {t_ns} ns '
+                                     f'at step {self.k}')
             return
         self.integrate(float(effort[0]))
         if self.k >= self.n_steps:
@@ -178,7 +153,7 @@ class PlantNode(GraphNode):
                                    f'({self.n_steps / wall:.0f} steps/s)')
             self.watchdog.cancel()
             return
-        if self.with_recorder and self.k - self.recorded > RECORDER_LAG_MAX:
+        if self.graph.has(topology.RECORDER.name) and self.k - self.recorded > RECORDER_LAG_MAX:
             self.held_back = True  # resumed by on_progress
             return
         self.publish_step()
@@ -200,14 +175,15 @@ class PlantNode(GraphNode):
             # a recorder draining a backlog on a loaded machine gets more slack than /effort
             if silent > max(RECORDER_SILENT_MIN_S, 5.0 * self.exp.plant.effort_timeout):
                 self.publish_status(error=True)
-                self.finish(1, f'/recorder/progress silent for {silent:.1f} s at step {self.k}:'
-                            f' the recorder stopped recording ({self.recorded} steps recorded)')
+                self.finish(1, f'{self.progress_sub.topic_name} silent for {silent:.1f} s at '
+                            f'step {self.k}: the recorder stopped recording ({self.recorded} '
+                            'steps recorded)')
             return
         silent = now - self.last_publish
         if silent > self.exp.plant.effort_timeout:
             self.publish_status(error=True)
-            self.finish(1, f'/effort silent for {silent:.1f} s at step {self.k} '
-                        f'(t = {self.k * self.dt_ns / 1e9:.9g} s)')
+            self.finish(1, f'{self.effort_sub.topic_name} silent for {silent:.1f} s at step '
+                        f'{self.k} (t = {self.k * self.dt_ns / 1e9:.9g} s)')
 
     # -- realtime -------------------------------------------------------------------------
     def on_effort_realtime(self, t_ns: int, tau: float) -> None:
@@ -266,8 +242,10 @@ class PlantNode(GraphNode):
         cur = self.k if step is None else step
         k = min(cur, max(self.n_steps - 1, 0)) if not done else self.n_steps
         lat = self.latency if latency is None else latency
-        values = (float(cur), float(self.n_steps), float(done), float(self.late),
-                  float(self.missing), float(self.safe), lat, float(error))
+        status = {'step': float(cur), 'n_steps': float(self.n_steps), 'done': float(done),
+                  'late': float(self.late), 'missing': float(self.missing),
+                  'safe_action': float(self.safe), 'latency': lat, 'error': float(error)}
+        values = [status[label] for label in self.status_labels]
         self.status_pub.publish(self.status_layout.encode(k * self.dt_ns, values))
 
 

@@ -10,10 +10,10 @@ salvages a bag without them).
 
 The data subscriptions belong to a helper node, ``recorder_sink``, that no executor spins: a
 timer of the recorder drains them every ``DRAIN_PERIOD_S`` (rclpy's ``take_message``) and writes
-what it took in stamp order. An executor would wake for each message; on this kind of machine
-that cost about 31 µs of CPU per message against 11 µs when drained in batches (measured with
-8 topics at 1 kHz), and in realtime mode the recorder, below the loop's SCHED_FIFO threads,
-fell behind until the plant's reliable publishers gave up (a 10-minute soak failed at 560 s).
+what it took in stamp order. An executor would wake for each message, which costs about three
+times the CPU per message of a batch drain here; in realtime mode the recorder runs below the
+loop's SCHED_FIFO threads and must keep up with what they leave it (docs/faults.md, "Stopping,
+signals, and data in flight", has the measurements).
 
 When the plant announces ``done``, the recorder waits until every per-step topic holds one
 message per step (or a grace period passes), closes the bag, reports the check and exits.
@@ -32,22 +32,13 @@ from typing import Any
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Int64
 
+from cartpend_ros.core import topology
 from cartpend_ros.core.errors import InputError
-from cartpend_ros.nodes.common import DATA_QOS, LATCHED_QOS, STATUS_QOS, GraphNode, run_node
-from cartpend_ros.nodes.messages import (
-    EXPERIMENT_TOPIC,
-    PER_STEP_TOPICS,
-    PROGRESS_TOPIC,
-    STATUS_LABELS,
-    TOPICS,
-    FixedJointState,
-    decode_joint_state,
-    raw_stamp_ns,
-)
+from cartpend_ros.nodes.common import GraphNode, message_class, run_node
+from cartpend_ros.nodes.messages import codec, decode_joint_state, raw_stamp_ns
+from cartpend_ros.thirdparty import ChunkedMcapWriter
 
 DRAIN_PERIOD_S = 0.01  # the data subscriptions are drained this often (steady clock)
 GRACE_S = 10.0  # after done: wall time without a new message before the bag is closed
@@ -76,10 +67,8 @@ def package_version() -> str:
 class RecorderNode(GraphNode):
     """Recorder node (see module docstring)."""
 
-    realtime_role = 'background'
-
     def __init__(self, argv: Sequence[str]) -> None:
-        super().__init__('recorder', argv)
+        super().__init__(topology.RECORDER.name, argv)
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.typesys import Stores, get_typestore
 
@@ -101,33 +90,32 @@ class RecorderNode(GraphNode):
         self.writer.set_custom_data('cartpend_ros.experiment', exp.name)
         self.writer.set_custom_data('cartpend_ros.n_steps', str(self.n_steps))
         self.writer.open()
-        self.storage: Any = self.writer.storage  # rosbags' McapWriter (chunk control)
-        self.topics = [t for t in TOPICS
-                       if self.with_attacker or t not in ('/effort_cmd', '/attack/signal')]
-        conn = self.writer.add_connection(EXPERIMENT_TOPIC, 'std_msgs/msg/String',
+        self.bag = ChunkedMcapWriter(self.writer, self.chunk_size)
+        recorded = self.graph.recorded()
+        self.topics = [t.name for t in recorded]
+        self.per_step = [t.name for t in self.graph.per_step()]
+        conn = self.writer.add_connection(topology.EXPERIMENT.name, topology.EXPERIMENT.type,
                                           typestore=typestore)
         from rclpy.serialization import serialize_message
         from std_msgs.msg import String
 
         self.writer.write(conn, 0, serialize_message(String(data=dump_experiment(exp))))
-        self.conns = {t: self.writer.add_connection(t, TOPICS[t], typestore=typestore)
-                      for t in self.topics}
-        self._flush_chunk()
+        self.conns = {t.name: self.writer.add_connection(t.name, t.type, typestore=typestore)
+                      for t in recorded}
+        self.bag.close_chunk()
         self.counts = dict.fromkeys(self.topics, 0)
-        self.status_layout = FixedJointState(STATUS_LABELS, len(STATUS_LABELS))
+        self.status_layout = codec(topology.PLANT_STATUS)
+        assert topology.PLANT_STATUS.layout is not None
+        self.done_index = topology.PLANT_STATUS.layout.index('done')
         # The data subscriptions live on a node that is never spun (see the module docstring);
         # global --ros-args (remappings) apply to it as to the recorder.
         self.sink = Node('recorder_sink', context=self.context)
         self.subs: list[tuple[str, Any, Any, Any]] = []  # topic, handle, type, connection
-        for t in self.topics:
-            msg_type = Clock if t == '/clock' else JointState
-            qos = STATUS_QOS if t == '/plant/status' else DATA_QOS
-            sub = self.sink.create_subscription(msg_type, t, _never_called, qos, raw=True)
-            self.subs.append((t, sub.handle, msg_type, self.conns[t]))
-            if t != '/plant/status':
-                self.expect_publisher(sub)
+        for t in recorded:
+            sub = self.subscription(t, _never_called, node=self.sink)
+            self.subs.append((t.name, sub.handle, message_class(t.type), self.conns[t.name]))
         self.progress_msg = Int64()
-        self.progress_pub = self.create_publisher(Int64, PROGRESS_TOPIC, LATCHED_QOS)
+        self.progress_pub = self.publisher(topology.PROGRESS)
         self.done_at: float | None = None
         self._drained = 0  # messages recorded when on_timer last looked
         self.closed = False
@@ -138,50 +126,42 @@ class RecorderNode(GraphNode):
 
     def drain(self) -> None:
         """Take every message waiting on the data subscriptions and write them, in stamp order
-        (ties in the order of :data:`TOPICS`), into the bag."""
+        (ties in the order of :data:`~cartpend_ros.core.topology.TOPICS`), into the bag."""
         if self.closed:
             return
         batch: list[tuple[int, int, Any, bytes]] = []
         counts = self.counts
+        status = topology.PLANT_STATUS.name
         for i, (topic, handle, msg_type, conn) in enumerate(self.subs):
             n = 0
             while (got := handle.take_message(msg_type, True)) is not None:
                 data = got[0]
                 batch.append((raw_stamp_ns(data), i, conn, data))
                 n += 1
-                if topic == '/plant/status' and self.done_at is None and self._status_done(data):
+                if topic == status and self.done_at is None and self._status_done(data):
                     self.done_at = time.monotonic()
             counts[topic] += n
         if not batch:
             return
         batch.sort(key=itemgetter(0, 1))  # stable: a topic's messages keep their order
-        write = self.writer.write
-        chunk = self.storage.chunk
+        write = self.bag.write
         for stamp, _, conn, data in batch:
             write(conn, stamp, data)
-            if chunk.bio.tell() >= self.chunk_size:
-                self._flush_chunk()
-                chunk = self.storage.chunk
         self.publish_progress()
 
     def publish_progress(self) -> None:
         """Steps fully recorded (the minimum over the per-step topics), for the plant."""
-        done = min((self.counts[t] for t in PER_STEP_TOPICS if t in self.counts), default=0)
+        done = min((self.counts[t] for t in self.per_step), default=0)
         if done != self.progress_msg.data:
             self.progress_msg.data = done
             self.progress_pub.publish(self.progress_msg)
 
-    def _flush_chunk(self) -> None:
-        if self.storage.chunk.bio.tell():
-            self.storage.close_chunk()
-        self.storage.bio.flush()
-
     def complete(self) -> bool:
         """Every per-step topic holds one message per step."""
-        return all(self.counts[t] >= self.n_steps for t in PER_STEP_TOPICS if t in self.counts)
+        return all(self.counts[t] >= self.n_steps for t in self.per_step)
 
     def _status_done(self, data: bytes) -> bool:
-        return bool(decode_joint_state(self.status_layout, data)[1][2] != 0.0)
+        return bool(decode_joint_state(self.status_layout, data)[1][self.done_index] != 0.0)
 
     def on_timer(self) -> None:
         # drain() publishes the progress after every batch (the minimum over all per-step
@@ -196,8 +176,7 @@ class RecorderNode(GraphNode):
             self._drained, self.done_at = total, now
         if self.complete() or now - self.done_at > GRACE_S:
             self.close()
-            bad = {t: self.counts[t] for t in PER_STEP_TOPICS
-                   if t in self.counts and self.counts[t] != self.n_steps}
+            bad = {t: self.counts[t] for t in self.per_step if self.counts[t] != self.n_steps}
             if bad:
                 self.finish(1, f'bag {self.path} incomplete: expected {self.n_steps} messages '
                             f'per step topic, got {bad}')

@@ -61,10 +61,10 @@ class SampleResult:
 
 def metric_columns(n: int, *, with_lambda: bool = True) -> list[str]:
     """The run-table columns :func:`compute_metrics` reads, for n weights."""
-    from cartpend_ros.analysis.table import RUN_TABLE_COLUMNS, w_hat_name
+    from cartpend_ros.core.columns import BASE_COLUMNS, w_hat_name
 
     extra = [c for c in _EXTRA_FOR_METRICS if with_lambda or c != 'lambda_min_M']
-    return [*RUN_TABLE_COLUMNS, *(w_hat_name(i) for i in range(1, n + 1)), *extra]
+    return [*BASE_COLUMNS, *(w_hat_name(i) for i in range(1, n + 1)), *extra]
 
 
 def _n_weights(exp: Experiment) -> int:

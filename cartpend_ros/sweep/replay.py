@@ -55,9 +55,10 @@ def compare_columns(graph: Mapping[str, np.ndarray], offline: Mapping[str, np.nd
     -------
     (ok, max |diff|, worst column, message)
     """
-    from cartpend_ros.analysis.table import RUN_TABLE_COLUMNS, n_weights, w_hat_name
+    from cartpend_ros.analysis.table import n_weights
+    from cartpend_ros.core.columns import BASE_COLUMNS, w_hat_name
 
-    required = [*RUN_TABLE_COLUMNS, *(w_hat_name(i) for i in range(1, n_weights(offline) + 1))]
+    required = [*BASE_COLUMNS, *(w_hat_name(i) for i in range(1, n_weights(offline) + 1))]
     missing = [c for c in required if c not in graph]
     if missing:
         return False, math.nan, missing[0], f'the bag lacks column(s) {", ".join(missing)}'

@@ -15,15 +15,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cartpend_ros.analysis.bag.sources import (
-    ATTACKER_TOPICS,
     JOINT_INDEX,
     STATE_TOPIC,
     STATUS,
     STATUS_CELLS,
-    WITHOUT_ATTACKER,
+    absent_columns,
     column_sources,
     expected_topics,
-    has_attacker,
+    recorded_graph,
 )
 from cartpend_ros.core.columns import REALTIME_COLUMNS, table_columns
 
@@ -80,8 +79,9 @@ def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str]
     c = exp.ismc_controller
     n_w = n_features(c.psi, c.rbf_centers)
     names = table_columns(n_w)
-    sources = column_sources(n_w)
-    attacker = has_attacker(scan.channel_topics)
+    graph = recorded_graph(scan.channel_topics)
+    sources = column_sources(n_w, graph)
+    absent = absent_columns(n_w, graph)
     decoded = {t: d.result() for t, d in scan.decoders.items()}
     aligned = {t: align_steps(decoded[t][0], dt_ns, n_steps, t, warnings,
                               beyond_ok=t == STATUS) for t in decoded}
@@ -95,7 +95,7 @@ def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str]
     rows = min(n_steps, aligned[STATE_TOPIC].last + 1)
     if salvaged:
         rows = min([rows, *(aligned[t].last + 1 if t in aligned else 0
-                            for t in expected_topics(attacker))])
+                            for t in expected_topics(graph))])
         rows = max(rows, 0)
     if rows < n_steps and not salvaged:
         warnings.append(f'the bag ends at step {rows - 1} (t = {(rows - 1) * dt_ns / 1e9:.9g} '
@@ -107,9 +107,10 @@ def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str]
     present: dict[str, NDArray[np.bool_]] = {}
     unfilled: dict[str, list[str]] = {}
     for col in names[1:]:
+        if col in absent:  # no node of this run publishes it (interfaces.md: attack 0)
+            columns[col] = np.full(rows, absent[col], dtype=np.float64)
+            continue
         topic, fld, label = sources[col]
-        if not attacker and topic in ATTACKER_TOPICS:
-            continue  # filled below
         out = np.full(rows, math.nan)
         columns[col] = out
         if topic not in decoded:
@@ -137,10 +138,6 @@ def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str]
             cols = [c for c in names if c in sources and sources[c][0] == topic]
             warnings.append(f'{topic}: {gaps} of {rows} steps have no message (first at t = '
                             f'{first * dt_ns / 1e9:.9g} s); NaN in {", ".join(cols)}')
-    if not attacker:
-        for col, src in WITHOUT_ATTACKER.items():
-            columns[col] = (columns[src].copy() if isinstance(src, str) else
-                            np.full(rows, src, dtype=np.float64))
     ordered = {c: columns[c] for c in names}
     _status_notes(scan, decoded, salvaged, warnings)
     if exp.mode == 'realtime':

@@ -1,87 +1,64 @@
 """Where each run-table column comes from in a recorder bag: topics, fields and labels.
 
-The one place in :mod:`cartpend_ros.analysis.bag` that names the graph's topics. Every table
-topic carries ``sensor_msgs/JointState``; a column is one value of one of its fields, found by
-the joint name or label in the message's ``name`` list.
+Derived from the graph's declaration (:mod:`cartpend_ros.core.topology`): every table topic
+carries ``sensor_msgs/JointState``; a column is one value of one of its fields, found by the
+joint name or label in the message's ``name`` list. Which seats a run had is read from the
+bag's channels (:meth:`~cartpend_ros.core.topology.Graph.from_recorded`): a run without an
+attacker has no ``/attack/signal``, its ``effort_cmd`` is read from ``/effort`` and its attack
+is 0 (interfaces.md).
 """
 
 from __future__ import annotations
 
 from collections.abc import Collection
 
-EXPERIMENT_TOPIC = '/experiment'
-"""The experiment (YAML, ``std_msgs/String``), first message of the bag."""
-EXPERIMENT_TYPE = 'std_msgs/msg/String'
+from cartpend_ros.core import topology
+from cartpend_ros.core.topology import Graph
 
-STATE_TOPIC = '/joint_states'
+EXPERIMENT_TOPIC = topology.EXPERIMENT.name
+"""The experiment (YAML, ``std_msgs/String``), first message of the bag."""
+EXPERIMENT_TYPE = topology.EXPERIMENT.type
+
+STATE_TOPIC = topology.JOINT_STATES.name
 """The plant state: the table has a row per step recorded here."""
-STATUS = '/plant/status'
+STATUS = topology.PLANT_STATUS.name
 """The plant's status per step: latency, late and missing counts, done, error."""
 
-TABLE_TOPICS: tuple[str, ...] = (STATE_TOPIC, '/reference', '/effort_cmd', '/effort',
-                                 '/attack/signal', '/ismc/state')
+TABLE_TOPICS: tuple[str, ...] = tuple(t.name for t in topology.TOPICS if t.columns)
 """Topics of the table, one message per step (``/clock`` carries nothing the table needs)."""
 DECODED_TOPICS: tuple[str, ...] = (*TABLE_TOPICS, STATUS)
 """Topics whose JointStates the bag reader decodes."""
 
-ATTACKER_TOPICS: tuple[str, ...] = ('/effort_cmd', '/attack/signal')
-"""The attacker's channels; a bag without ``/effort_cmd`` is a run without an attacker."""
-
-CART, PENDULUM = 'cart_slider', 'pendulum_joint'
-JOINT_INDEX: dict[str, int] = {CART: 0, PENDULUM: 1}
+CART, PENDULUM = topology.JOINTS
+JOINT_INDEX: dict[str, int] = {name: i for i, name in enumerate(topology.JOINTS)}
 """Index of a joint's value in a JointState that has no ``name`` list."""
 
-SOURCES: dict[str, tuple[str, str, str]] = {
-    'x': (STATE_TOPIC, 'position', CART),
-    'theta': (STATE_TOPIC, 'position', PENDULUM),
-    'x_dot': (STATE_TOPIC, 'velocity', CART),
-    'theta_dot': (STATE_TOPIC, 'velocity', PENDULUM),
-    'x_ref': ('/reference', 'position', CART),
-    'theta_ref': ('/reference', 'position', PENDULUM),
-    'x_dot_ref': ('/reference', 'velocity', CART),
-    'theta_dot_ref': ('/reference', 'velocity', PENDULUM),
-    'reference_input': ('/reference', 'effort', CART),
-    'effort_cmd': ('/effort_cmd', 'effort', CART),
-    'effort': ('/effort', 'effort', CART),
-    'attack': ('/attack/signal', 'position', 'sigma'),
-    'attack_active': ('/attack/signal', 'position', 'active'),
-    'sliding_surface': ('/ismc/state', 'position', 'S'),
-    'delta_r_hat': ('/ismc/state', 'position', 'delta_r_hat'),
-    'lambda_min_M': ('/ismc/state', 'position', 'lambda_min_M'),
-    'tau_1': ('/ismc/state', 'position', 'tau_1'),
-    'tau_2': ('/ismc/state', 'position', 'tau_2'),
-    'tau_3': ('/ismc/state', 'position', 'tau_3'),
-}
-"""Run-table column -> (topic, JointState field, joint name or label), but the weights."""
-
 STATUS_CELLS: dict[str, tuple[str, str]] = {
-    'latency': ('position', 'latency'),  # s, NaN when /effort k missed its deadline
-    'late': ('position', 'late'),  # running count of late commands
-    'done': ('position', 'done'),  # nonzero on the plant's last status
-    'error': ('position', 'error'),  # nonzero when the plant failed
-}
-"""What the bag reader takes from a ``/plant/status`` message: (field, label)."""
+    label: ('position', label) for label in ('latency', 'late', 'done', 'error')}
+"""What the bag reader takes from a ``/plant/status`` message: (field, label); latency in s
+(NaN when /effort k missed its deadline), the running count of late commands, nonzero on the
+plant's last status, nonzero when the plant failed."""
 
 
-def column_sources(n_weights: int) -> dict[str, tuple[str, str, str]]:
-    """:data:`SOURCES` with the weight columns ``w_hat_1 ... w_hat_n`` (``/ismc/state``)."""
-    sources = dict(SOURCES)
-    for i in range(1, n_weights + 1):
-        sources[f'w_hat_{i}'] = ('/ismc/state', 'position', f'w_hat_{i}')
-    return sources
+def recorded_graph(topics: Collection[str]) -> Graph:
+    """The graph that recorded a bag with channels on ``topics``."""
+    return Graph.from_recorded(topics)
 
 
-def has_attacker(topics: Collection[str]) -> bool:
-    """Whether a bag with channels on ``topics`` recorded an attacker."""
-    return '/effort_cmd' in topics
+def column_sources(n_weights: int, graph: Graph | None = None
+                   ) -> dict[str, tuple[str, str, str]]:
+    """Run-table column -> (topic, JointState field, joint name or label) in ``graph``
+    (default: every seat taken), for the columns some node of it publishes."""
+    g = topology.FULL_GRAPH if graph is None else graph
+    return {col: (t.name, c.field, c.name) for col, (t, c) in g.column_sources(n_weights).items()}
 
 
-def expected_topics(attacker: bool) -> list[str]:
-    """The table topics a run records, with or without an attacker."""
-    return [t for t in TABLE_TOPICS if attacker or t not in ATTACKER_TOPICS]
+def absent_columns(n_weights: int, graph: Graph) -> dict[str, float]:
+    """Run-table column -> its constant value, for the columns no node of ``graph`` publishes
+    (no attacker: the attack is 0)."""
+    return graph.absent_columns(n_weights)
 
 
-WITHOUT_ATTACKER: dict[str, str | float] = {'effort_cmd': 'effort', 'attack': 0.0,
-                                            'attack_active': 0.0}
-"""interfaces.md: without an attacker, effort_cmd = effort and the attack is 0. Column ->
-the column it copies, or its constant value."""
+def expected_topics(graph: Graph) -> list[str]:
+    """The table topics a run of ``graph`` records."""
+    return [t for t in TABLE_TOPICS if graph.publishers(t)]

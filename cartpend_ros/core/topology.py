@@ -1,0 +1,418 @@
+"""The graph's shape, declared once: its nodes, its topics and what every seat requires.
+
+Everything that depends on the shape of the graph derives from this module instead of repeating
+it: each node's publishers, subscriptions and readiness counts (for whichever nodes are present),
+the recorder's topic list, the bag reader's column sources, the supervisor's status decoding,
+the remappings that leave a node out, and the README's topic table. It imports nothing of ROS,
+so the analysis side reads it without rclpy.
+
+Topics (``kind``):
+
+- ``step``: exactly one message per control step k, stamped t_k = k dt_ns; recorded.
+- ``status``: the plant's ``/plant/status`` (progress, ``done``, realtime counters); recorded.
+- ``control``: the handshake and the flow control between the nodes; not recorded.
+- ``bag``: written into the bag by the recorder itself, never published.
+
+A *labelled vector* is a ``sensor_msgs/JointState`` whose ``name`` holds labels and ``position``
+the values; the label ``w_hat_*`` stands for ``w_hat_1 ... w_hat_n`` (n weights).
+
+Leaving a node out: a node with a ``bypass`` (the attacker) can be absent; its upstream
+publisher is then remapped from the bypass's first topic to its second (``effort_cmd:=effort``),
+and the run-table columns of the first topic are read from the second.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+
+from cartpend_ros.core.columns import weight_columns
+
+CART_JOINT = 'cart_slider'  # prismatic: the cart, x in m
+PENDULUM_JOINT = 'pendulum_joint'  # revolute: the pendulum, theta in rad
+JOINTS = (CART_JOINT, PENDULUM_JOINT)
+W_HAT = 'w_hat_*'  # placeholder label: w_hat_1 ... w_hat_n
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+CLOCK = 'rosgraph_msgs/msg/Clock'
+STRING = 'std_msgs/msg/String'
+INT64 = 'std_msgs/msg/Int64'
+
+FIELDS = ('position', 'velocity', 'effort')
+
+
+@dataclass(frozen=True)
+class Qos:
+    """A QoS profile, as data (the nodes turn it into rclpy's ``QoSProfile``)."""
+
+    history: str  # 'keep_all' | 'keep_last'
+    depth: int = 0  # keep_last only
+    durability: str = 'volatile'  # 'volatile' | 'transient_local'
+    reliable: bool = True
+
+    def describe(self) -> str:
+        """E.g. ``reliable, keep-all`` or ``reliable, keep-last 16, transient-local``."""
+        hist = 'keep-all' if self.history == 'keep_all' else f'keep-last {self.depth}'
+        parts = ['reliable' if self.reliable else 'best-effort', hist]
+        if self.durability == 'transient_local':
+            parts.append('transient-local')
+        return ', '.join(parts)
+
+
+# Reliable and keep-all: a slow subscriber (the recorder) slows the loop instead of losing data.
+DATA_QOS = Qos('keep_all')
+# Late joiners still hear it (readiness, recorder progress).
+LATCHED_QOS = Qos('keep_last', 16, 'transient_local')
+# /plant/status: latched, and deep enough for a status every step at 1 kHz when a reader lags.
+STATUS_QOS = Qos('keep_last', 5000, 'transient_local')
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A JointState of fixed names and array lengths (``labelled``: names label positions)."""
+
+    names: tuple[str, ...]
+    position: int
+    velocity: int = 0
+    effort: int = 0
+    labelled: bool = False
+
+    def expand(self, n_weights: int) -> Layout:
+        """The layout with ``w_hat_*`` replaced by ``w_hat_1 ... w_hat_n``."""
+        if W_HAT not in self.names:
+            return self
+        i = self.names.index(W_HAT)
+        names = (*self.names[:i], *weight_columns(n_weights), *self.names[i + 1:])
+        return Layout(names, len(names) if self.labelled else self.position, self.velocity,
+                      self.effort, self.labelled)
+
+    def index(self, label: str) -> int:
+        """Position of ``label`` in ``names`` (a labelled vector's value index)."""
+        return self.names.index(label)
+
+
+@dataclass(frozen=True)
+class Column:
+    """A run-table column and where its value is in a message: ``field`` (position, velocity,
+    effort) at the entry called ``name`` (a joint name or a label)."""
+
+    column: str
+    field: str
+    name: str
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the graph.
+
+    ``publishers`` and ``subscribers`` are node names as declared (before any bypass); the
+    ``columns`` are the run-table columns it carries; ``absent`` is the value of those columns
+    when no node publishes it (NaN unless the run table defines one, e.g. no attack = 0);
+    ``optional``: a node that is not ours may take its publisher's seat without providing it.
+    """
+
+    name: str
+    type: str
+    qos: Qos | None
+    publishers: tuple[str, ...]
+    subscribers: tuple[str, ...]
+    kind: str  # 'step' | 'status' | 'control' | 'bag'
+    doc: str
+    layout: Layout | None = None
+    columns: tuple[Column, ...] = ()
+    absent: float = math.nan
+    optional: bool = False
+
+    @property
+    def recorded(self) -> bool:
+        """Whether the recorder subscribes to it."""
+        return self.kind in ('step', 'status')
+
+    def columns_for(self, n_weights: int) -> tuple[Column, ...]:
+        """``columns`` with ``w_hat_*`` expanded."""
+        out: list[Column] = []
+        for c in self.columns:
+            if c.column == W_HAT:
+                out += [Column(w, c.field, w) for w in weight_columns(n_weights)]
+            else:
+                out.append(c)
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class Node:
+    """A seat in the graph: a node name, its executable and its role.
+
+    ``realtime``: 'critical' nodes (on the plant -> controller -> attacker -> plant path) run
+    under SCHED_FIFO in realtime mode, 'background' ones at a lower priority. ``bypass``: the
+    node may be left out, and then its input topic is remapped onto its output topic.
+    """
+
+    name: str
+    label: str  # short name in docs and messages
+    executable: str | None  # None: not a process of its own (the supervisor)
+    module: str | None  # cartpend_ros.nodes.<module>, for ``python -m``
+    realtime: str  # 'critical' | 'background' | 'none'
+    doc: str
+    optional: bool = False
+    bypass: tuple[str, str] | None = None
+
+
+# -- the topics ------------------------------------------------------------------------------
+_GRAPH_NODES = ('recorder', 'fdi_attacker', 'ismc_controller', 'plant')  # every process
+_JS = Layout(JOINTS, 2, 2, 2)
+_CMD = Layout((CART_JOINT,), 0, 0, 1)
+
+JOINT_STATES = Topic(
+    '/joint_states', JOINT_STATE, DATA_QOS, ('plant',),
+    ('ismc_controller', 'fdi_attacker', 'recorder'), 'step',
+    'position [x, θ], velocity [ẋ, θ̇], effort [force applied over the previous step, 0]',
+    _JS, (Column('x', 'position', CART_JOINT), Column('theta', 'position', PENDULUM_JOINT),
+          Column('x_dot', 'velocity', CART_JOINT),
+          Column('theta_dot', 'velocity', PENDULUM_JOINT)))
+CLOCK_TOPIC = Topic('/clock', CLOCK, DATA_QOS, ('plant',), ('recorder',), 'step',
+                    'simulation time t_k')
+REFERENCE = Topic(
+    '/reference', JOINT_STATE, DATA_QOS, ('ismc_controller',), ('fdi_attacker', 'recorder'),
+    'step', 'position [x_d, θ_d], velocity [ẋ_d, θ̇_d], effort [T(t_k), 0]', _JS,
+    (Column('x_ref', 'position', CART_JOINT), Column('theta_ref', 'position', PENDULUM_JOINT),
+     Column('x_dot_ref', 'velocity', CART_JOINT),
+     Column('theta_dot_ref', 'velocity', PENDULUM_JOINT),
+     Column('reference_input', 'effort', CART_JOINT)))
+EFFORT_CMD = Topic('/effort_cmd', JOINT_STATE, DATA_QOS, ('ismc_controller',),
+                   ('fdi_attacker', 'recorder'), 'step', 'effort [τ_cmd,k], N', _CMD,
+                   (Column('effort_cmd', 'effort', CART_JOINT),))
+EFFORT = Topic('/effort', JOINT_STATE, DATA_QOS, ('fdi_attacker',), ('plant', 'recorder'),
+               'step', 'effort [τ̃_k = τ_cmd,k + σ_k], N', _CMD,
+               (Column('effort', 'effort', CART_JOINT),))
+ATTACK_SIGNAL = Topic(
+    '/attack/signal', JOINT_STATE, DATA_QOS, ('fdi_attacker',), ('recorder',), 'step',
+    'the attack σ_k (N) and whether its window is open', Layout(('sigma', 'active'), 2,
+                                                                labelled=True),
+    (Column('attack', 'position', 'sigma'), Column('attack_active', 'position', 'active')),
+    absent=0.0)
+ISMC_STATE = Topic(
+    '/ismc/state', JOINT_STATE, DATA_QOS, ('ismc_controller',), ('recorder',), 'step',
+    'S_k, Ŵ_k, δ̂_r, λ_min(M_k) and the three terms of u_k (25)',
+    Layout(('S', W_HAT, 'delta_r_hat', 'lambda_min_M', 'tau_1', 'tau_2', 'tau_3'), 7,
+           labelled=True),
+    (Column('sliding_surface', 'position', 'S'), Column(W_HAT, 'position', W_HAT),
+     Column('delta_r_hat', 'position', 'delta_r_hat'),
+     Column('lambda_min_M', 'position', 'lambda_min_M'),
+     Column('tau_1', 'position', 'tau_1'), Column('tau_2', 'position', 'tau_2'),
+     Column('tau_3', 'position', 'tau_3')))
+PLANT_STATUS = Topic(
+    '/plant/status', JOINT_STATE, STATUS_QOS, ('plant',), ('recorder', 'cartpend_supervisor'),
+    'status', 'every 1000 steps in lockstep, every step in realtime (latency in s)',
+    Layout(('step', 'n_steps', 'done', 'late', 'missing', 'safe_action', 'latency', 'error'),
+           8, labelled=True))
+EXPERIMENT = Topic('/experiment', STRING, None, ('recorder',), (), 'bag',
+                   'the resolved experiment (YAML), the bag\'s first message')
+READY = Topic('/graph/ready', STRING, LATCHED_QOS, _GRAPH_NODES, ('plant',), 'control',
+              'readiness handshake: a node\'s name once its endpoints have matched')
+PROGRESS = Topic('/recorder/progress', INT64, LATCHED_QOS, ('recorder',), ('plant',),
+                 'control', 'steps fully recorded (lockstep flow control)')
+
+TOPICS: tuple[Topic, ...] = (JOINT_STATES, CLOCK_TOPIC, REFERENCE, EFFORT_CMD, EFFORT,
+                             ATTACK_SIGNAL, ISMC_STATE, PLANT_STATUS, EXPERIMENT, READY,
+                             PROGRESS)
+"""Every topic, in the order of the README's table and of a batch's ties in the bag."""
+# -- the seats -------------------------------------------------------------------------------
+PLANT = Node('plant', 'plant', 'plant', 'plant', 'critical',
+             'cart-pendulum simulator (linear or nonlinear), time master')
+CONTROLLER = Node('ismc_controller', 'controller', 'ismc_controller', 'controller', 'critical',
+                  'reference model + adaptive integral sliding-mode controller + weight '
+                  'estimator')
+ATTACKER = Node('fdi_attacker', 'attacker', 'fdi_attacker', 'attacker', 'critical',
+                'man in the middle on the effort path', optional=True,
+                bypass=(EFFORT_CMD.name, EFFORT.name))
+RECORDER = Node('recorder', 'recorder', 'recorder', 'recorder', 'background',
+                'records every topic of the graph to an MCAP rosbag2 bag', optional=True)
+SUPERVISOR = Node('cartpend_supervisor', 'supervisor', None, None, 'none',
+                  "`cartpend run`'s status listener", optional=True)
+
+NODES: tuple[Node, ...] = (RECORDER, ATTACKER, CONTROLLER, PLANT, SUPERVISOR)
+"""Every seat, in start order (the time master last: it waits for the others)."""
+PROCESS_NODES = tuple(n for n in NODES if n.executable is not None)
+"""The seats that are processes of their own (the executables), in start order."""
+
+TIME_MASTER = PLANT.name
+
+
+def topic(name: str) -> Topic:
+    """The declared topic called ``name``."""
+    for t in TOPICS:
+        if t.name == name:
+            return t
+    msg = f'no topic {name!r} in the graph'
+    raise KeyError(msg)
+
+
+def node(name: str) -> Node:
+    """The declared seat called ``name``."""
+    for n in NODES:
+        if n.name == name:
+            return n
+    msg = f'no node {name!r} in the graph'
+    raise KeyError(msg)
+
+
+# -- a graph: the seats that are taken ---------------------------------------------------------
+@dataclass(frozen=True)
+class Graph:
+    """The graph with some of the optional seats left empty; every derived count and list."""
+
+    present: frozenset[str] = field(default_factory=lambda: frozenset(n.name for n in NODES))
+
+    def __post_init__(self) -> None:
+        for name in self.present:
+            node(name)
+        for n in NODES:
+            if not n.optional and n.name not in self.present:
+                msg = f'node {n.name} cannot be left out of the graph'
+                raise ValueError(msg)
+
+    @classmethod
+    def of(cls, *, attacker: bool = True, recorder: bool = True,
+           supervised: bool = True) -> Graph:
+        """The graph with or without the attacker, the recorder and the supervisor."""
+        left_out = {ATTACKER.name: attacker, RECORDER.name: recorder,
+                    SUPERVISOR.name: supervised}
+        return cls(frozenset(n.name for n in NODES if left_out.get(n.name, True)))
+
+    @classmethod
+    def from_recorded(cls, topics: Iterable[str]) -> Graph:
+        """The graph a bag recorded: a left-out node's own step topics are not in it."""
+        got = set(topics)
+        targets = {n.bypass[1] for n in NODES if n.bypass is not None}
+        present = set()
+        for n in NODES:
+            own = [t.name for t in TOPICS if n.name in t.publishers and t.kind == 'step'
+                   and t.name not in targets]
+            if not n.optional or any(t in got for t in own):
+                present.add(n.name)
+        present.add(RECORDER.name)
+        return cls(frozenset(present))
+
+    def has(self, name: str) -> bool:
+        """Whether seat ``name`` is taken."""
+        return name in self.present
+
+    @cached_property
+    def remaps(self) -> Mapping[str, str]:
+        """Topic name -> the name its publishers use instead (the bypasses of absent nodes)."""
+        out: dict[str, str] = {}
+        for n in NODES:
+            if n.bypass is not None and n.name not in self.present:
+                out[n.bypass[0]] = n.bypass[1]
+        return out
+
+    def resolve(self, name: str) -> str:
+        """Where a publisher declared on ``name`` publishes in this graph."""
+        return self.remaps.get(name, name)
+
+    def remap_args(self, node_name: str) -> list[str]:
+        """ROS arguments (``-r from:=to``) that node ``node_name`` needs in this graph."""
+        out: list[str] = []
+        for t in TOPICS:
+            if node_name in t.publishers and t.name in self.remaps:
+                out += ['-r', f'{t.name.lstrip("/")}:={self.remaps[t.name].lstrip("/")}']
+        return out
+
+    def publishers(self, name: str) -> list[str]:
+        """Present nodes that publish on topic ``name`` (after the bypasses)."""
+        return [p for t in TOPICS for p in t.publishers
+                if p in self.present and self.resolve(t.name) == name]
+
+    def subscribers(self, name: str) -> list[str]:
+        """Present nodes that subscribe to topic ``name``."""
+        return [s for t in TOPICS if t.name == name for s in t.subscribers if s in self.present]
+
+    def expected_subscribers(self, name: str) -> int:
+        """Subscriptions a publisher on ``name`` must see before step 0 (0: no check)."""
+        declared = [t for t in TOPICS if self.resolve(t.name) == name]
+        if not any(t.kind in ('step', 'status') for t in declared):
+            return 0
+        return len(self.subscribers(name))
+
+    def expected_publishers(self, name: str) -> int:
+        """Publishers a subscription to ``name`` must see before step 0 (0: no check)."""
+        t = _find(name)
+        if t is None or t.kind != 'step':
+            return 0
+        return len(self.publishers(name))
+
+    def recorded(self) -> tuple[Topic, ...]:
+        """The topics the recorder subscribes to: recorded kinds with a publisher here."""
+        return tuple(t for t in TOPICS if t.recorded and self.publishers(t.name))
+
+    def per_step(self) -> tuple[Topic, ...]:
+        """The recorded topics with one message per step."""
+        return tuple(t for t in self.recorded() if t.kind == 'step')
+
+    def peers(self) -> frozenset[str]:
+        """The nodes whose readiness the time master waits for."""
+        return frozenset(p for p in READY.publishers
+                         if p in self.present and p != TIME_MASTER)
+
+    def column_sources(self, n_weights: int) -> dict[str, tuple[Topic, Column]]:
+        """Run-table column -> (the topic recorded in this graph that carries it, where).
+
+        A column of a bypassed topic comes from the topic it was remapped onto; a column whose
+        topic has no publisher here is missing (see :attr:`Topic.absent`).
+        """
+        out: dict[str, tuple[Topic, Column]] = {}
+        for t in TOPICS:
+            for c in t.columns_for(n_weights):
+                src = _find(self.resolve(t.name))
+                if src is not None and self.publishers(src.name):
+                    out[c.column] = (src, c)
+        return out
+
+    def absent_columns(self, n_weights: int) -> dict[str, float]:
+        """Run-table column -> its value, for the columns no present node publishes."""
+        have = self.column_sources(n_weights)
+        return {c.column: t.absent for t in TOPICS for c in t.columns_for(n_weights)
+                if c.column not in have}
+
+
+def _find(name: str) -> Topic | None:
+    for t in TOPICS:
+        if t.name == name:
+            return t
+    return None
+
+
+FULL_GRAPH = Graph()
+
+
+# -- docs ------------------------------------------------------------------------------------
+def _short_type(t: Topic) -> str:
+    pkg, _, name = t.type.split('/')
+    return f'{pkg}/{name}' + (' (labelled)' if t.layout is not None and t.layout.labelled
+                              else '')
+
+
+def _content(t: Topic) -> str:
+    if t.layout is None or not t.layout.labelled:
+        return t.doc
+    labels = ', '.join('w_hat_1 … w_hat_n' if lab == W_HAT else lab for lab in t.layout.names)
+    return f'[{labels}]: {t.doc}'
+
+
+def topic_table() -> str:
+    """The README's topic table (Markdown), generated from :data:`TOPICS`."""
+    label = {n.name: n.label for n in NODES}
+    rows = ['| topic | type | QoS | from → to | per step | content |',
+            '|---|---|---|---|---|---|']
+    for t in TOPICS:
+        pubs = ('every node' if t.publishers == _GRAPH_NODES
+                else ', '.join(label[p] for p in t.publishers))
+        subs = ', '.join(label[s] for s in t.subscribers) or 'bag'
+        qos = t.qos.describe() if t.qos is not None else '—'
+        opt = ' (optional)' if t.optional else ''
+        rows.append(f'| `{t.name}` | {_short_type(t)} | {qos} | {pubs} → {subs} | '
+                    f'{"yes" if t.kind == "step" else "no"}{opt} | {_content(t)} |')
+    return '\n'.join(rows) + '\n'
