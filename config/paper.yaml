@@ -95,12 +95,18 @@ plant:
 
 ismc_controller:
   ros__parameters:
-    # ismc: u = tau_1 + tau_2 + tau_3 (25); state_feedback: u = C e
-    control: ismc  # ismc | state_feedback
+    # ismc: u = tau_1 + tau_2 + tau_3 (25); baselines: state_feedback: u = C e; lqr:
+    # u = -K [e; integral of e_1] (lqr_Q, lqr_R); smc: conventional SMC, S = L e without the
+    # integral term, tau_1 = -(L B)^-1 L A e
+    control: ismc  # ismc | state_feedback | lqr | smc
     # sliding-surface row vector L of (26)
     L: [4.635, 2.684, 0.271, 0.099]  # -
     # state-feedback gain C of (25), e.g. from the LMI (55)
     C: [-1.3575, 16.3959, -4.5989, 0.009]  # N per unit of e
+    # lqr: diagonal state weight on e_1..e_4 and the integral of e_1 (Bryson's rule)
+    lqr_Q: [400.0, 400.0, 4.0, 4.0, 400.0]  # 1/m^2, 1/rad^2, s^2/m^2, s^2/rad^2, 1/(m s)^2
+    # lqr: control weight (Bryson: 1/(10 N)^2)
+    lqr_R: 0.01  # 1/N^2
     # reaching gain c_1 of (30)
     c1: 0.25  # -
     # switching gain c_2 of (30)

@@ -27,6 +27,8 @@ VARIANTS = [
     ('attack, ISMC (paper)', {}),
     ('attack, ISMC without compensation', {'ismc_controller.compensation': False}),
     ('attack, state feedback only', {'ismc_controller.control': 'state_feedback'}),
+    ('attack, LQR with integral action (baseline)', {'ismc_controller.control': 'lqr'}),
+    ('attack, conventional SMC (baseline)', {'ismc_controller.control': 'smc'}),
     ('attack, ISMC, no disturbance', {'plant.disturbance.type': 'none'}),
     ('attack, ISMC, multisine reference', {'reference.type': 'multisine',
                                            'reference.amplitudes': [4.0, 4.0, 4.0]}),

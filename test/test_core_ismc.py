@@ -138,12 +138,14 @@ class RefController:
             self.N = np.zeros(self.n)
             self.FM = np.zeros((self.n, self.n))
             self.FN = np.zeros(self.n)
+            self.q = 0.0
         else:
             if euler:
                 self.ef = self.ef + dt / xi * (self.e_prev - self.ef)
                 self.psif = self.psif + dt / xi * (self.psi_prev - self.psif)
                 self.tauf = self.tauf + dt / xi * (self.u_prev - self.tauf)
                 self.I = self.I + dt * self.ABC @ self.e_prev
+                self.q = self.q + dt * self.e_prev[0]
             else:
                 h = dt / (2 * xi)
                 a, b = (1 - h) / (1 + h), h / (1 + h)
@@ -152,6 +154,7 @@ class RefController:
                 rho = np.exp(-dt / xi)
                 self.tauf = rho * self.tauf + (1 - rho) * self.u_prev
                 self.I = self.I + dt / 2 * self.ABC @ (self.e_prev + e)
+                self.q = self.q + dt / 2 * (self.e_prev[0] + e[0])
             Yf = np.outer(B, self.psif)  # Y_f = B psi_f, 4 x n
             FM = Yf.T @ Yf
             FN = Yf.T @ ((e - self.ef) / xi - A @ self.ef - B * self.tauf)
@@ -163,7 +166,10 @@ class RefController:
                 self.M = (a0 * self.M + dt / 2 * (self.FM + FM)) / a1
                 self.N = (a0 * self.N + dt / 2 * (self.FN + FN)) / a1
             self.FM, self.FN = FM, FN
-        S = float(self.L @ (e - self.e0) - self.L @ self.I)
+        if c.control == 'smc':  # conventional: S = L e, no integral term
+            S = float(self.L @ e)
+        else:
+            S = float(self.L @ (e - self.e0) - self.L @ self.I)
         z = self.LB * S
         if k > 0:
             if euler:
@@ -179,8 +185,19 @@ class RefController:
         self.f_prev = self.f_W(psi, S)
         self.g_prev = c.r * (abs(z) - self.alpha * self.dr)
         tau1 = float(self.C @ e)
+        if c.control == 'smc':  # the equivalent control of S_dot = 0
+            tau1 = -float(self.L @ A @ e) / self.LB
+        if c.control == 'lqr':
+            from scipy.linalg import solve_continuous_are
+
+            Aa = np.zeros((5, 5))
+            Aa[:4, :4], Aa[4, 0] = A, 1.0
+            Ba = np.concatenate([B, [0.0]])
+            P = solve_continuous_are(Aa, Ba[:, None], np.diag(c.lqr_Q), np.array([[c.lqr_R]]))
+            K = Ba @ P / c.lqr_R
+            tau1 = -float(K[:4] @ e) - K[4] * self.q
         tau2 = tau3 = 0.0
-        if c.control == 'ismc':
+        if c.control in ('ismc', 'smc'):
             tau2 = -float(psi @ self.W) if c.compensation else 0.0
             gain = self.dr if c.switching == 'adaptive' else c.c2
             beta = c.boundary_layer
@@ -205,6 +222,11 @@ RBF9 = tuple(float(v) for v in np.linspace(-1.0, 1.0, 36))
 VARIANTS: dict[str, dict[str, Any]] = {
     'paper': {},
     'state_feedback': {'control': 'state_feedback'},
+    'lqr': {'control': 'lqr'},
+    'lqr_euler': {'control': 'lqr', 'discretization': 'euler', 'lqr_R': 0.5},
+    'smc': {'control': 'smc'},
+    'smc_adaptive_layer': {'control': 'smc', 'switching': 'adaptive', 'r': 50.0,
+                           'boundary_layer': 2e-5},
     'no_compensation': {'compensation': False},
     'no_feedforward': {'feedforward': False},
     'adaptive_switching': {'switching': 'adaptive', 'r': 50.0, 'alpha': 0.3},
@@ -225,6 +247,8 @@ def test_controller_step_matches_numpy_reference(name: str) -> None:
     exp = with_ctrl(PAPER, **VARIANTS[name])
     comp, ref = Compiled(exp), RefController(exp)
     E = error_sequence(300)
+    if exp.ismc_controller.control == 'smc':  # S = L e: start on the surface, so z crosses 0
+        E = E - E[0]
     seen_sign = set()
     for k, e in enumerate(E):
         got = comp.step(k, e)

@@ -55,12 +55,19 @@ def describe_experiment(exp: Experiment) -> list[str]:
         attack += f', active from {att.start:g} s to {stop}'
     if ctrl.control == 'state_feedback':
         controller = f'plain state feedback τ_cmd = T + C e, C = {_vec(ctrl.C)}'
+    elif ctrl.control == 'lqr':
+        controller = (f'LQR with integral action (baseline), u = -K [e; ∫e₁], Q = '
+                      f'diag({_vec(ctrl.lqr_Q)}), R = {ctrl.lqr_R:g}')
     else:
-        controller = (f'ISMC (25): switching `{ctrl.switching}`, weight law `{ctrl.weight_law}`, '
+        head = ('conventional SMC (baseline): S = L e, τ₁ = -(L B)⁻¹ L A e; '
+                if ctrl.control == 'smc' else 'ISMC (25): ')
+        controller = (f'{head}switching `{ctrl.switching}`, weight law `{ctrl.weight_law}`, '
                       f'compensation {"on" if ctrl.compensation else "off"}, '
                       f'feed-forward {"on" if ctrl.feedforward else "off"}, Ψ = {ctrl.psi}, '
                       f'boundary layer β = {ctrl.boundary_layer:g}')
         controller += f'; C = {_vec(ctrl.C)}, L = {_vec(ctrl.L)}, η = {ctrl.eta:g}'
+        if ctrl.control == 'smc':
+            controller += ' (C unused)'
     ref = exp.reference
     return [
         f'- Plant: {_MODEL_NAMES.get(exp.plant.model, exp.plant.model)}, '

@@ -26,6 +26,15 @@ every update by forward Euler, to study a naive digital implementation.
 
 All quantities are in error coordinates: u excludes the feed-forward T (tau_cmd = T + u). The
 excitation level lambda_min(M) is computed by :mod:`cartpend_ros.core.eigen`.
+
+Baselines (``control``), computed by the same step so that every study compares like with like
+(the estimator runs in all of them; only u differs):
+
+- ``state_feedback``: u = C e (tau_1 alone);
+- ``lqr``: u = -K [e; q], q the trapezoid integral of e_1, K from :mod:`cartpend_ros.core.lqr`;
+- ``smc``: conventional sliding-mode control, the ISMC without the integral term: S = L e,
+  tau_1 = -(L B)^-1 L A e (the equivalent control of S_dot = 0 on the nominal model), tau_2
+  and tau_3 as in (25).
 """
 
 from __future__ import annotations
@@ -39,16 +48,20 @@ from numpy.typing import NDArray
 from cartpend_ros.core.activations import Activation, make_activation, psi_eval
 from cartpend_ros.core.eigen import jacobi_scratch_size, lambda_min_lanes, newton_scratch_rows
 from cartpend_ros.core.model import error_system
-from cartpend_ros.core.params import Experiment, n_features
+from cartpend_ros.core.params import CONTROLS, Experiment, n_features
 
 F64 = NDArray[np.float64]
 
 # Controller parameter vector (cp) layout.
-P_L, P_C, P_A, P_B, P_ABC = 0, 4, 8, 24, 28
-(P_LB, P_C1, P_C2, P_XI, P_CHI, P_ETA, P_BETA, P_R, P_ALPHA, P_SF, P_COMP, P_FF, P_ADAPT,
- P_EULER, P_DT, P_BTB, P_N, P_RHO, P_TA, P_TB, P_PHI) = range(44, 65)
+P_L, P_C, P_A, P_B, P_ABC, P_KEQ, P_KLQR = 0, 4, 8, 24, 28, 44, 48
+(P_LB, P_C1, P_C2, P_XI, P_CHI, P_ETA, P_BETA, P_R, P_ALPHA, P_CTRL, P_COMP, P_FF, P_ADAPT,
+ P_EULER, P_DT, P_BTB, P_N, P_RHO, P_TA, P_TB, P_PHI) = range(53, 74)
 
-P_STRUCTURAL = (P_N, P_EULER, P_SF, P_COMP, P_ADAPT)
+# Control laws (the slot P_CTRL), codes in the order of params.CONTROLS.
+CTRL_ISMC, CTRL_SF, CTRL_LQR, CTRL_SMC = (CONTROLS.index(c) for c in
+                                          ('ismc', 'state_feedback', 'lqr', 'smc'))
+
+P_STRUCTURAL = (P_N, P_EULER, P_CTRL, P_COMP, P_ADAPT)
 """The slots of cp that :func:`controller_lanes` reads from its first lane for every lane (the
 feature count and the variant flags): the lanes of one call must agree on them, and
 :func:`~cartpend_ros.core.loop.simulate_batch` groups experiments by them."""
@@ -58,8 +71,8 @@ feature count and the variant flags): the lanes of one call must agree on them, 
 # BLK_FW f_(k-1) the right side of (24) (n), BLK_W W_hat (n), BLK_FN F^N_(k-1) (n), BLK_M M
 # (n x n, row-major), BLK_FM F^M_(k-1) (n x n); :func:`state_block` says where each begins.
 S_EPREV, S_EF, S_E0, S_TAUF, S_I = 0, 4, 8, 12, 13
-S_DR, S_UPREV, S_GPREV, S_K, S_LAM = 17, 18, 19, 20, 21
-S_TAIL = 22
+S_DR, S_UPREV, S_GPREV, S_K, S_LAM, S_Q = 17, 18, 19, 20, 21, 22
+S_TAIL = 23
 BLK_PSI_PREV, BLK_PSIF, BLK_N, BLK_FW, BLK_W, BLK_FN, BLK_M, BLK_FM = range(8)
 
 # Output vector layout.
@@ -118,7 +131,13 @@ def pack_controller(exp: Experiment) -> ControllerSetup:
     cp[P_BETA] = c.boundary_layer
     cp[P_R] = c.r
     cp[P_ALPHA] = 0.0 if gradient else c.alpha  # (44) is (37) with alpha = 0
-    cp[P_SF] = 1.0 if c.control == 'state_feedback' else 0.0
+    cp[P_CTRL] = float(CONTROLS.index(c.control))
+    LA = L @ A
+    cp[P_KEQ:P_KEQ + 4] = -LA / cp[P_LB] if cp[P_LB] != 0.0 else 0.0
+    if c.control == 'lqr':
+        from cartpend_ros.core.lqr import lqr_integral
+
+        cp[P_KLQR:P_KLQR + 5] = lqr_integral(A, B, c.lqr_Q, c.lqr_R).K
     cp[P_COMP] = 1.0 if c.compensation else 0.0
     cp[P_FF] = 1.0 if c.feedforward else 0.0
     cp[P_ADAPT] = 1.0 if c.switching == 'adaptive' else 0.0
@@ -166,7 +185,7 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
     nb = E.shape[1]
     n = int(CP[P_N, 0])
     euler = CP[P_EULER, 0] != 0.0
-    sf = CP[P_SF, 0] != 0.0
+    law = int(CP[P_CTRL, 0])
     comp = CP[P_COMP, 0] != 0.0
     adapt = CP[P_ADAPT, 0] != 0.0
     o_psi_prev = state_block(n, BLK_PSI_PREV)
@@ -191,6 +210,7 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
                 CS[S_I + i, b] = 0.0
         for b in range(nb):
             CS[S_TAUF, b] = 0.0
+            CS[S_Q, b] = 0.0
         for i in range(n):
             for b in range(nb):
                 CS[o_psif + i, b] = 0.0
@@ -222,6 +242,8 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
                         SC[c_S, b] += CP[P_ABC + 4 * i + j, b] * CS[S_EPREV + j, b]
                 for b in range(nb):
                     CS[S_I + i, b] += CP[P_DT, b] * SC[c_S, b]
+            for b in range(nb):
+                CS[S_Q, b] += CP[P_DT, b] * CS[S_EPREV, b]
         else:
             for i in range(4):
                 for b in range(nb):
@@ -243,6 +265,8 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
                         SC[c_S, b] += CP[P_ABC + 4 * i + j, b] * (CS[S_EPREV + j, b] + E[j, b])
                 for b in range(nb):
                     CS[S_I + i, b] += 0.5 * CP[P_DT, b] * SC[c_S, b]
+            for b in range(nb):
+                CS[S_Q, b] += 0.5 * CP[P_DT, b] * (CS[S_EPREV, b] + E[0, b])
         # --- auxiliaries (17)-(18) ---
         # F^M = Y_f^T Y_f = |B|^2 psi_f psi_f^T, F^N = Y_f^T v = psi_f (B^T v),
         # v = (e - e_f)/xi - A e_f - B tau_f.
@@ -293,12 +317,17 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
             for b in range(nb):
                 CS[o_FN + i, b] = SC[c_FN + i, b]
 
-    # --- sliding surface (26) ---
+    # --- sliding surface (26); the conventional SMC's S = L e has no integral term ---
     for b in range(nb):
         SC[c_S, b] = 0.0
-    for i in range(4):
-        for b in range(nb):
-            SC[c_S, b] += CP[P_L + i, b] * (E[i, b] - CS[S_E0 + i, b] - CS[S_I + i, b])
+    if law == CTRL_SMC:
+        for i in range(4):
+            for b in range(nb):
+                SC[c_S, b] += CP[P_L + i, b] * E[i, b]
+    else:
+        for i in range(4):
+            for b in range(nb):
+                SC[c_S, b] += CP[P_L + i, b] * (E[i, b] - CS[S_E0 + i, b] - CS[S_I + i, b])
 
     if k > 0:
         # --- adaptive law (24) / (43), trapezoid: (I + dt/2 eta Phi M) W = W_prev + dt/2 (...)
@@ -362,15 +391,26 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
         z = CP[P_LB, b] * SC[c_S, b]
         CS[S_GPREV, b] = CP[P_R, b] * (abs(z) - CP[P_ALPHA, b] * CS[S_DR, b])
 
-    # --- control (25), (29), (30) / (36) ---
+    # --- control (25), (29), (30) / (36); tau_1 of the baselines (core/lqr.py, smc) ---
     for b in range(nb):
         OUT[O_TAU1, b] = 0.0
         OUT[O_TAU2, b] = 0.0
         OUT[O_TAU3, b] = 0.0
-    for i in range(4):
+    if law == CTRL_LQR:  # u = -K [e; q]
+        for i in range(4):
+            for b in range(nb):
+                OUT[O_TAU1, b] -= CP[P_KLQR + i, b] * E[i, b]
         for b in range(nb):
-            OUT[O_TAU1, b] += CP[P_C + i, b] * E[i, b]
-    if not sf:
+            OUT[O_TAU1, b] -= CP[P_KLQR + 4, b] * CS[S_Q, b]
+    elif law == CTRL_SMC:  # the equivalent control -(L B)^-1 L A e of S = L e
+        for i in range(4):
+            for b in range(nb):
+                OUT[O_TAU1, b] += CP[P_KEQ + i, b] * E[i, b]
+    else:
+        for i in range(4):
+            for b in range(nb):
+                OUT[O_TAU1, b] += CP[P_C + i, b] * E[i, b]
+    if law in (CTRL_ISMC, CTRL_SMC):
         if comp:
             for i in range(n):
                 for b in range(nb):

@@ -26,6 +26,7 @@ DISTURBANCE_TYPES = ('paper', 'none', 'sine', 'noise')
 PLANT_MODELS = ('linear', 'nonlinear')
 ACTIVATIONS = ('tanh', 'logistic', 'rbf')
 ATTACK_TYPES = ('nn', 'bias', 'ramp', 'sine', 'scale', 'noise', 'replay', 'dos', 'none')
+CONTROLS = ('ismc', 'state_feedback', 'lqr', 'smc')
 
 
 def param(
@@ -132,13 +133,21 @@ class PlantParams:
 class ControllerParams:
     """The ismc_controller node: reference model, ISMC law (25) and weight estimator (24)."""
 
-    control: str = param('ismc', doc='ismc: u = tau_1 + tau_2 + tau_3 (25); state_feedback: '
-                         'u = C e', choices=('ismc', 'state_feedback'))
+    control: str = param('ismc', doc='ismc: u = tau_1 + tau_2 + tau_3 (25); baselines: '
+                         'state_feedback: u = C e; lqr: u = -K [e; integral of e_1] (lqr_Q, '
+                         'lqr_R); smc: conventional SMC, S = L e without the integral term, '
+                         'tau_1 = -(L B)^-1 L A e', choices=CONTROLS)
     L: tuple[float, ...] = param((4.635, 2.684, 0.271, 0.099), doc='sliding-surface row '
                                  'vector L of (26)', length=4)
     C: tuple[float, ...] = param((-1.3575, 16.3959, -4.5989, 0.0090), unit='N per unit of e',
                                  doc='state-feedback gain C of (25), e.g. from the LMI (55)',
                                  length=4)
+    lqr_Q: tuple[float, ...] = param((400.0, 400.0, 4.0, 4.0, 400.0), doc='lqr: diagonal '
+                                     'state weight on e_1..e_4 and the integral of e_1 (Bryson: '
+                                     '1/max^2 of 0.05 m, 0.05 rad, 0.5 m/s, 0.5 rad/s, 0.05 m s)',
+                                     lo=0.0, length=5)
+    lqr_R: float = param(0.01, unit='1/N^2', doc='lqr: control weight (Bryson: 1/(10 N)^2)',
+                         lo=0.0, lo_open=True)
     c1: float = param(0.25, doc='reaching gain c_1 of (30)', lo=0.0)
     c2: float = param(1.7, unit='N', doc='switching gain c_2 of (30)', lo=0.0)
     xi: float = param(0.01, unit='s', doc='filter time constant xi of (12)-(14)', lo=0.0,
