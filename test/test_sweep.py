@@ -202,7 +202,10 @@ def test_results_equal_simulate_and_compute_metrics() -> None:
         assert r.failed == res.failed
         want = compute_metrics(res.columns, exp)
         assert list(r.metrics) == list(want)
-        assert all(same(r.metrics[k], want[k]) for k in want)
+        # streamed (test_streaming.py): sums to a few ulps, the rest (and a failed run) exact
+        assert all(same(r.metrics[k], want[k], 1e-12 * abs(want[k])) for k in want)
+        if res.failed:
+            assert all(same(r.metrics[k], want[k]) for k in want)
     assert [r.failed for r in results] == [False, True, False, True]  # C[3] = 1e6 diverges
 
 
@@ -299,6 +302,20 @@ def test_keep_tables(tmp_path: Path) -> None:
     assert list(table) == list(res.columns)
     for k, v in res.columns.items():
         np.testing.assert_array_equal(table[k], v)
+
+
+def test_keep_tables_gives_the_same_samples_csv(tmp_path: Path) -> None:
+    """The metrics are streamed with or without the tables (a diverged sample's come from its
+    table either way): samples.csv is the same file."""
+    args = ('--vary', f'{W1}=uniform(-2.0, 2.0)', '--vary', 'ismc_controller.C[3]=[0.009, 1.0e+6]',
+            '--samples', '5', '--seed', '3', '--duration', str(SHORT))
+    code_a, a = sweep(tmp_path, *args, name='bare')
+    code_b, b = sweep(tmp_path, *args, '--keep-tables', name='kept')
+    assert code_a == code_b == 0
+    assert (a / 'samples.csv').read_bytes() == (b / 'samples.csv').read_bytes()
+    assert len(list((b / 'tables').iterdir())) == 10
+    rows = read_csv(a / 'samples.csv')
+    assert [r['failed'] for r in rows] == ['0'] * 5 + ['1'] * 5
 
 
 def test_cli_validates_every_sample_before_any_work(tmp_path: Path, capsys: Any) -> None:

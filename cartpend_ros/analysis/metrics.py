@@ -24,6 +24,19 @@ from numpy.typing import NDArray
 from cartpend_ros.analysis.table import n_weights
 from cartpend_ros.core.columns import BASE_COLUMNS, STATE_COLUMNS, w_hat_name
 from cartpend_ros.core.errors import InputError
+from cartpend_ros.core.metric_rules import (
+    SETTLE_FLOOR as SETTLE_FLOOR,
+)
+from cartpend_ros.core.metric_rules import (
+    SETTLE_FRACTION as SETTLE_FRACTION,
+)
+from cartpend_ros.core.metric_rules import (
+    THEOREM1_BOUND as THEOREM1_BOUND,
+)
+from cartpend_ros.core.metric_rules import (
+    default_settle_time as default_settle_time,
+)
+from cartpend_ros.core.metric_rules import settled_rows
 
 if TYPE_CHECKING:
     from cartpend_ros.core.params import Experiment
@@ -37,14 +50,6 @@ ERROR_NAMES: tuple[str, ...] = tuple(f'e_{s}' for s in STATE_COLUMNS)
 
 _ERROR_UNITS = {'e_x': 'm', 'e_theta': 'rad', 'e_x_dot': 'm/s', 'e_theta_dot': 'rad/s'}
 
-SETTLE_FRACTION = 0.02
-"""Settling band, as a fraction of the peak |e| of the run."""
-
-SETTLE_FLOOR = 1e-3
-"""Smallest settling band, in the error's own unit (m or rad)."""
-
-THEOREM1_BOUND = 0.25
-"""Theorem 1 asks for eta lambda_min(M) > 1/4."""
 
 
 def _metric_docs() -> dict[str, tuple[str, str]]:
@@ -157,11 +162,6 @@ def settling_time(t: F64, e: F64, *, fraction: float = SETTLE_FRACTION,
     return float(t[k + 1] - t[0])
 
 
-def default_settle_time(duration: float) -> float:
-    """Default start of the settled window: min(10 s, half the run), s."""
-    return min(10.0, 0.5 * duration)
-
-
 def weights_comparable(exp: Experiment, n_w: int) -> bool:
     """Whether the recorded W_hat (``n_w`` weights) estimates the attacker's W.
 
@@ -267,7 +267,7 @@ def compute_metrics(columns: Mapping[str, np.ndarray], exp: Experiment, *,
     if settle_time is None:
         settle_time = default_settle_time(duration)
     t = col['t']
-    settled = (t - t[0]) >= settle_time - 1e-9 * dt
+    settled = settled_rows(t, settle_time, dt)
     n_w = n_weights(col)
     m: dict[str, float] = {}
 

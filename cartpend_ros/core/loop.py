@@ -76,6 +76,12 @@ from cartpend_ros.core.ismc import (
     pack_controller,
     state_block,
 )
+from cartpend_ros.core.metric_rules import (
+    SETTLE_FLOOR,
+    SETTLE_FRACTION,
+    THEOREM1_BOUND,
+    first_settled_row,
+)
 from cartpend_ros.core.model import LINEAR, MODEL_CODES, plant_coefficients, rk4_lanes
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.signals import (
@@ -85,6 +91,7 @@ from cartpend_ros.core.signals import (
     pack_reference,
     reference_input,
 )
+from cartpend_ros.core.streaming import acc_rows, accumulate_lanes, init_acc
 
 F64 = NDArray[np.float64]
 
@@ -95,6 +102,9 @@ class SimResult:
 
     ``columns`` maps each run-table column name to an array (n_steps,); ``failed`` is set when
     the loop produced a non-finite value at step ``failed_step`` (later rows are NaN).
+    ``sums`` is the metrics' accumulator (:mod:`~cartpend_ros.core.streaming`, rows
+    ``A_*``) when :func:`simulate_batch` was given ``settle_times``, else None; it is
+    meaningless for a failed run.
     """
 
     experiment: Experiment
@@ -102,6 +112,7 @@ class SimResult:
     failed: bool = False
     failed_step: int | None = None
     message: str = ''
+    sums: F64 | None = field(default=None, repr=False)
 
     @property
     def n_steps(self) -> int:
@@ -117,9 +128,12 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
                DP: F64, NC: F64, RP: F64, X0: F64, CP: F64, CCENT: F64, CWIDTH: F64, CS: F64,
                AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64, NA: F64,
                ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
-               OUT: F64, FAILED: NDArray[np.int64]) -> None:
+               OUT: F64, FAILED: NDArray[np.int64], stream: bool, k_settle: int, WREF: F64,
+               ETA: F64, OUTACC: F64) -> None:
     """Run the experiments (lanes) b = 0 ... nb-1 side by side, step by step; write the
-    selected columns ``sel`` of each row into OUT[b] (n_steps, len(sel)).
+    selected columns ``sel`` of each row into OUT[b] (n_steps, len(sel)) and, if ``stream``,
+    the metrics' accumulator (:mod:`~cartpend_ros.core.streaming`; settled rows from
+    ``k_settle``, the attacker's W in WREF[b], eta in ETA[b]) into OUTACC[b].
 
     The arguments before ``PC`` hold for every lane; so do the slots ``P_STRUCTURAL`` of CP
     and ``Q_STRUCTURAL`` of AP, read from the first lane. Per-experiment arrays have the
@@ -139,6 +153,9 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     e = np.empty(4)
     K = np.empty((20, nb))
     TAU = np.zeros(nb)
+    CMD = np.zeros(nb)
+    SIG = np.zeros(nb)
+    ACT = np.zeros(nb)
     WD = np.zeros(nb)
     TT = np.zeros(nb)
     ZERO = np.zeros(nb)
@@ -152,6 +169,12 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     nd = ND.shape[1]
     o_w = state_block(n, BLK_W)
     c_x = COL_W_HAT + n  # the columns after the weights
+    nsel = sel.shape[0]
+    ACC = np.empty((acc_rows(n) if stream else 0, nb))
+    WR = np.ascontiguousarray(WREF.T)  # (n, nb)
+    ACCTMP = np.empty(max(n, 1))
+    if stream:
+        init_acc(ACC, SETTLE_FLOOR)
     for b in range(nb):
         FAILED[b] = -1
     for k in range(n_steps):
@@ -178,6 +201,17 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
                             apsi, aout)
             tau = tau_cmd + aout[0]
             wd = disturbance(DP[b], t, e[0], ND[b, k] if k < nd else 0.0)
+            if not np.isfinite(tau) or not np.isfinite(COUT[O_S, b]):
+                FAILED[b] = k
+                continue
+            TAU[b] = tau
+            CMD[b] = tau_cmd
+            SIG[b] = aout[0]
+            ACT[b] = aout[1]
+            WD[b] = wd
+            TT[b] = T
+            if nsel == 0:
+                continue
             row[COL_T] = t
             for i in range(4):
                 row[COL_STATE[i]] = X[i, b]
@@ -195,14 +229,12 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             row[c_x + EXTRA_TAU_1] = COUT[O_TAU1, b]
             row[c_x + EXTRA_TAU_2] = COUT[O_TAU2, b]
             row[c_x + EXTRA_TAU_3] = COUT[O_TAU3, b]
-            if not np.isfinite(tau) or not np.isfinite(COUT[O_S, b]):
-                FAILED[b] = k
-                continue
-            for j in range(sel.shape[0]):
+            for j in range(nsel):
                 OUT[b, k, j] = row[sel[j]]
-            TAU[b] = tau
-            WD[b] = wd
-            TT[b] = T
+        if stream:
+            accumulate_lanes(k, n_steps, k_settle, E, TAU, CMD, SIG, ACT, COUT[O_S],
+                             COUT[O_DR], COUT[O_LMIN], CS, o_w, SC, SC_PSI, n, WR, ETA,
+                             SETTLE_FRACTION, THEOREM1_BOUND, with_lambda, ACC, ACCTMP)
         # plant and reference model over [t_k, t_k + dt], every lane at once (a failed lane
         # goes on with its last values; nothing of it is recorded any more)
         rk4_lanes(model, PCT, X, TAU, WD, WD, dt, substeps, K)
@@ -215,8 +247,10 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     for b in range(nb):
         if FAILED[b] >= 0:
             for k in range(FAILED[b], n_steps):
-                for j in range(sel.shape[0]):
+                for j in range(nsel):
                     OUT[b, k, j] = np.nan
+        for r in range(ACC.shape[0]):
+            OUTACC[b, r] = ACC[r, b]
 
 
 @njit(cache=True, parallel=True)
@@ -224,7 +258,8 @@ def _run_many(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, P
               DP: F64, NC: F64, RP: F64, X0: F64, CP: F64, CCENT: F64, CWIDTH: F64, CS: F64,
               AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64, NA: F64,
               ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
-              OUT: F64, FAILED: NDArray[np.int64], lanes: int) -> None:
+              OUT: F64, FAILED: NDArray[np.int64], stream: bool, k_settle: int, WREF: F64,
+              ETA: F64, OUTACC: F64, lanes: int) -> None:
     n_exp = PC.shape[0]
     n_tiles = (n_exp + lanes - 1) // lanes
     for tile in prange(n_tiles):
@@ -234,13 +269,14 @@ def _run_many(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, P
                    RP[b0:b1], X0[b0:b1], np.ascontiguousarray(CP[b0:b1].T), CCENT[b0:b1],
                    CWIDTH[b0:b1], np.ascontiguousarray(CS[b0:b1].T), AP[b0:b1], akind[b0:b1],
                    ACENT[b0:b1], AWIDTH[b0:b1], AST[b0:b1], NA[b0:b1], ND[b0:b1],
-                   SAMEPSI[b0:b1], with_lambda, sel, OUT[b0:b1], FAILED[b0:b1])
+                   SAMEPSI[b0:b1], with_lambda, sel, OUT[b0:b1], FAILED[b0:b1], stream,
+                   k_settle, WREF[b0:b1], ETA[b0:b1], OUTACC[b0:b1])
 
 
 # The per-experiment arrays and scalars of _Prepared that _run_many takes, each stacked along a
 # leading batch axis for a group (so their shapes are part of the group's key).
 _ARRAYS = ('pc', 'dp', 'nc', 'rp', 'x0', 'cp', 'ccent', 'cwidth', 'cs', 'ap', 'akind', 'acent',
-           'awidth', 'ast', 'na', 'nd', 'same_psi')
+           'awidth', 'ast', 'na', 'nd', 'same_psi', 'wref', 'eta')
 
 
 class _Prepared:
@@ -270,6 +306,10 @@ class _Prepared:
         # the same function of the same e_k twice
         self.same_psi = (att.act.kind == ctrl.act.kind and att.act.width == ctrl.act.width
                          and np.array_equal(att.act.centers, ctrl.act.centers))
+        W = np.asarray(exp.fdi_attacker.attack.W, dtype=np.float64)
+        # the attacker's W where it has one weight per feature (else ||W_hat - W|| is moot)
+        self.wref = W.copy() if W.shape == (self.n,) else np.zeros(self.n)
+        self.eta = float(exp.ismc_controller.eta)
         self.na = attack_noise(exp, n_steps)
         self.nd = disturbance_noise(exp, n_steps)
         self.group = (n_steps, exp.dt_ns, MODEL_CODES[plant.model], plant.substeps,
@@ -315,8 +355,8 @@ def _columns_selection(n: int, record: Sequence[str] | None
 
 
 def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
-                   record: Sequence[str] | None = None, with_lambda: bool | None = None
-                   ) -> list[SimResult]:
+                   record: Sequence[str] | None = None, with_lambda: bool | None = None,
+                   settle_times: Sequence[float] | None = None) -> list[SimResult]:
     """Simulate many experiments, grouped along a leading batch axis and run in parallel.
 
     Parameters
@@ -327,12 +367,18 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
     record : run-table columns to keep (default: all); fewer columns, less memory.
     with_lambda : compute lambda_min(M) at every step (a small eigenvalue problem, half the
         cost of a step); default: when ``lambda_min_M`` is among the recorded columns.
+    settle_times : one per experiment, s: accumulate the metrics while stepping
+        (:mod:`~cartpend_ros.core.streaming`, into :attr:`SimResult.sums`), the settled rows
+        from this time on; ``record=()`` then keeps no table at all.
 
     Returns
     -------
     One :class:`SimResult` per experiment, in order; each equals :func:`simulate` of the same
     experiment bit for bit. A failing experiment (non-finite values) is marked, not fatal.
     """
+    if settle_times is not None and len(settle_times) != len(exps):
+        from cartpend_ros.core.errors import InputError
+        raise InputError(f'settle_times: {len(settle_times)} values for {len(exps)} experiments')
     results: list[SimResult | None] = [None] * len(exps)
     for members in _groups(exps, duration):
         first = members[0][1]
@@ -343,16 +389,44 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
         failed = np.full(len(members), -1, dtype=np.int64)
         st = {a: np.ascontiguousarray(np.stack([getattr(p, a) for _, p in members]))
               for a in _ARRAYS}
+        stream = settle_times is not None
+        k_settle = 0
+        if settle_times is not None:
+            starts = {first_settled_row(n_steps, p.exp.dt_ns, float(p.exp.dt), settle_times[i])
+                      for i, p in members}
+            if len(starts) > 1:  # one settled window per kernel call: split the group
+                return _by_settled_window(exps, duration, record, with_lambda, settle_times)
+            k_settle = starts.pop()
+        acc = np.zeros((len(members), acc_rows(first.n) if stream else 0))
         _run_many(*first.group, st['pc'], st['dp'], st['nc'], st['rp'], st['x0'], st['cp'],
                   st['ccent'], st['cwidth'], st['cs'], st['ap'], st['akind'], st['acent'],
                   st['awidth'], st['ast'], st['na'], st['nd'], st['same_psi'], lam, sel, out,
-                  failed, LANES)
+                  failed, stream, k_settle, st['wref'], st['eta'], acc, LANES)
         for b, (i, prep) in enumerate(members):
             cols = {name: out[b, :, j] for j, name in enumerate(names)}
             f = int(failed[b])
             msg = (f'non-finite values at step {f} (t = {f * prep.exp.dt_ns / 1e9:g} s)'
                    if f >= 0 else '')
-            results[i] = SimResult(prep.exp, cols, f >= 0, f if f >= 0 else None, msg)
+            results[i] = SimResult(prep.exp, cols, f >= 0, f if f >= 0 else None, msg,
+                                   acc[b] if stream else None)
+    return [r for r in results if r is not None]
+
+
+def _by_settled_window(exps: Sequence[Experiment], duration: float | None,
+                       record: Sequence[str] | None, with_lambda: bool | None,
+                       settle_times: Sequence[float]) -> list[SimResult]:
+    # experiments of one group whose settled windows start at different rows: one call each
+    by: dict[int, list[int]] = {}
+    for i, exp in enumerate(exps):
+        k = first_settled_row(exp.n_steps(duration), exp.dt_ns, float(exp.dt), settle_times[i])
+        by.setdefault(k, []).append(i)
+    results: list[SimResult | None] = [None] * len(exps)
+    for idx in by.values():
+        part = simulate_batch([exps[i] for i in idx], duration, record=record,
+                              with_lambda=with_lambda,
+                              settle_times=[settle_times[i] for i in idx])
+        for i, r in zip(idx, part, strict=True):
+            results[i] = r
     return [r for r in results if r is not None]
 
 

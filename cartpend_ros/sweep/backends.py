@@ -20,7 +20,7 @@ import math
 import os
 import re
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal, TypeAlias
 
@@ -33,7 +33,8 @@ if TYPE_CHECKING:
     from cartpend_ros.core.params import Experiment
 
 CHUNK_BYTES = 256 * 2**20
-"""Budget for the run tables of one chunk (n_samples x n_steps x n_columns x 8 B)."""
+"""Budget for the run tables (``keep_tables``) or the noise draws of one chunk (n_samples x
+n_steps x n_columns x 8 B)."""
 
 MAX_CHUNK = 64
 """Most samples in one chunk (the progress bar and the load balance want several chunks)."""
@@ -55,7 +56,7 @@ class SampleResult:
     index: int
     failed: bool
     message: str
-    metrics: dict[str, float]
+    metrics: Mapping[str, float]
     columns: dict[str, np.ndarray] | None = field(default=None, repr=False)
 
 
@@ -80,34 +81,64 @@ def run_chunk(items: Sequence[tuple[int, Experiment]], *, keep_tables: bool = Fa
     """Simulate a chunk of samples with :func:`simulate_batch` and compute their metrics.
 
     The unit of work shipped to a worker (a process, a Dask worker): picklable arguments in,
-    metrics out. Only the columns the metrics read are recorded, unless ``keep_tables``.
+    metrics out. The metrics are accumulated while stepping (:mod:`cartpend_ros.sweep.streamed`)
+    and no run table is kept, unless ``keep_tables`` (then every column is recorded as well,
+    and the metrics are still the streamed ones, so samples.csv does not depend on it). A run
+    with a non-finite value (a diverged sample) gets ``compute_metrics`` of its table instead,
+    which is simulated again for it when it was not kept.
     """
-    from cartpend_ros.analysis.metrics import compute_metrics
     from cartpend_ros.core.loop import simulate_batch
+    from cartpend_ros.core.metric_rules import default_settle_time, first_settled_row
+    from cartpend_ros.sweep.streamed import MetricRow, streamed_metrics
 
     if numba_threads is not None:
         import numba
 
         most = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
         numba.set_num_threads(max(1, min(numba_threads, most)))
-    by_n: dict[int, list[tuple[int, Experiment]]] = {}
-    for i, exp in items:
-        by_n.setdefault(_n_weights(exp), []).append((i, exp))
-    out: dict[int, SampleResult] = {}
-    for n, group in by_n.items():
-        record = None if keep_tables else metric_columns(n, with_lambda=with_lambda)
-        results = simulate_batch([e for _, e in group], record=record, with_lambda=with_lambda)
-        for (i, exp), res in zip(group, results, strict=True):
-            # A diverged run holds huge values before its NaN rows; its metrics are NaN or
-            # huge anyway, without a warning per sample.
-            quiet = np.errstate(all='ignore') if res.failed else contextlib.nullcontext()
-            with quiet:
-                metrics = compute_metrics(res.columns, exp)
-            cols = ({k: np.ascontiguousarray(v) for k, v in res.columns.items()}
-                    if keep_tables else None)
-            out[i] = SampleResult(i, res.failed, res.message, metrics, cols)
-        del results
-    return [out[i] for i, _ in items]
+    exps = [e for _, e in items]
+    settle = [default_settle_time(e.n_steps() * float(e.dt)) for e in exps]
+    results = simulate_batch(exps, record=None if keep_tables else (), with_lambda=with_lambda,
+                             settle_times=settle)
+    out: list[SampleResult] = []
+    redo: list[int] = []
+    for j, ((i, exp), res) in enumerate(zip(items, results, strict=True)):
+        metrics = None
+        if not res.failed and res.sums is not None:
+            n = res.n_steps if keep_tables else exp.n_steps()
+            metrics = streamed_metrics(res.sums, exp, n, settle[j],
+                                       first_settled_row(n, exp.dt_ns, float(exp.dt),
+                                                         settle[j]),
+                                       with_lambda=with_lambda)
+        if metrics is None:
+            redo.append(j)
+        cols = ({k: np.ascontiguousarray(v) for k, v in res.columns.items()}
+                if keep_tables else None)
+        out.append(SampleResult(i, res.failed, res.message,
+                                MetricRow(metrics) if metrics is not None else MetricRow({}),
+                                cols))
+    del results
+    if redo:
+        _from_tables([out[j] for j in redo], [exps[j] for j in redo], with_lambda)
+    return out
+
+
+def _from_tables(rows: list[SampleResult], exps: list[Experiment], with_lambda: bool) -> None:
+    """``compute_metrics`` of the run tables of ``rows`` (simulated again where not kept)."""
+    from cartpend_ros.analysis.metrics import compute_metrics
+    from cartpend_ros.core.loop import simulate_batch
+    from cartpend_ros.sweep.streamed import MetricRow
+
+    need = [j for j, r in enumerate(rows) if r.columns is None]
+    again = simulate_batch([exps[j] for j in need], with_lambda=with_lambda) if need else []
+    tables = {j: res.columns for j, res in zip(need, again, strict=True)}
+    for j, r in enumerate(rows):
+        cols = r.columns if r.columns is not None else tables[j]
+        # A diverged run holds huge values before its NaN rows; its metrics are NaN or huge
+        # anyway, without a warning per sample.
+        quiet = np.errstate(all='ignore') if r.failed else contextlib.nullcontext()
+        with quiet:
+            r.metrics = MetricRow(compute_metrics(cols, exps[j]))
 
 
 def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: bool = False,
@@ -119,8 +150,9 @@ def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: boo
         return 1
     from cartpend_ros.core.columns import table_columns
 
-    per = max(e.n_steps() * (len(table_columns(_n_weights(e))) if keep_tables
-                             else len(metric_columns(_n_weights(e)))) * 8 for e in exps[:64])
+    # without tables a sample holds at most its noise draws (attack, disturbance) per step
+    per = max(e.n_steps() * (len(table_columns(_n_weights(e))) if keep_tables else 2) * 8
+              for e in exps[:64])
     by_memory = max(1, budget // max(per, 1))
     balance = max(1, math.ceil(len(exps) / (4 * max(workers, 1))))
     size = max(1, min(by_memory, balance, MAX_CHUNK))

@@ -28,11 +28,9 @@ from cartpend_ros.sweep.spec import Axis, format_value
 
 def metric_names(results: Sequence[SampleResult]) -> list[str]:
     """Every metric key, in first-seen order (``w_hat_<i>_final`` vary with the features)."""
-    names: dict[str, None] = {}
-    for r in results:
-        for k in r.metrics:
-            names.setdefault(k, None)
-    return list(names)
+    from cartpend_ros.sweep.streamed import first_keys
+
+    return first_keys([r.metrics for r in results])
 
 
 def samples_csv(design: Design, results: Sequence[SampleResult]) -> str:
