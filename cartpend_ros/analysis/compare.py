@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,12 +80,49 @@ def read_run_dir(path: str | Path) -> Run:
         exp = load_experiment(path / 'config.yaml')
         columns = read_table(path / 'table.csv')
         mpath = path / 'metrics.json'
-        metrics = load_metrics(mpath) if mpath.is_file() else compute_metrics(columns, exp)
+        if mpath.is_file():
+            check_json(mpath)
+            metrics = load_metrics(mpath)
+        else:
+            metrics = compute_metrics(columns, exp)
     except InputError as exc:
         msg = f'run directory {path}: {exc}'
         raise InputError(msg) from None
     label = path.resolve().name
     return Run(path, label, exp, dict(columns), metrics)
+
+
+_JSON_TOKENS = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]|[0-9]+')
+
+
+def check_json(path: Path) -> None:
+    """Bound a JSON file before ``json`` parses it: its bytes (``CARTPEND_MAX_JSON_BYTES``),
+    its nesting (``CARTPEND_MAX_JSON_DEPTH``; json recurses per level) and the digits of any
+    number (``CARTPEND_MAX_JSON_DIGITS``; a 400-digit integer overflows a float).
+
+    Raises
+    ------
+    InputError
+        A bound is exceeded or the file cannot be read; the message names the file.
+    """
+    from cartpend_ros.experiment.limits import JSON_BYTES, JSON_DEPTH, JSON_DIGITS, read_limited
+
+    try:
+        text = read_limited(path, JSON_BYTES, 'the file', InputError).decode('utf-8')
+    except (OSError, UnicodeDecodeError) as exc:
+        msg = f'cannot read {path}: {exc}'
+        raise InputError(msg) from None
+    depth, max_depth, max_digits = 0, JSON_DEPTH.value, JSON_DIGITS.value
+    for m in _JSON_TOKENS.finditer(text):
+        tok = m.group()
+        if tok in ('[', '{'):
+            depth += 1
+            if depth > max_depth:
+                raise InputError(f'{path}: {JSON_DEPTH.exceeded("the nesting", depth)}')
+        elif tok in (']', '}'):
+            depth -= 1
+        elif tok[0] != '"' and len(tok) > max_digits:
+            raise InputError(f'{path}: {JSON_DIGITS.exceeded("a number", len(tok))}')
 
 
 def _descriptors(exp: Experiment) -> dict[str, str]:
@@ -170,7 +208,7 @@ def compare_runs(args: Any) -> int:
         non-empty ``--out``.
     """
     from cartpend_ros.analysis.plots import overlay_figures
-    from cartpend_ros.analysis.rundir import new_run_dir
+    from cartpend_ros.analysis.rundir import staged_run_dir
 
     paths = [Path(p) for p in getattr(args, 'runs', None) or []]
     if len(paths) < 2:
@@ -181,11 +219,13 @@ def compare_runs(args: Any) -> int:
     # Two runs of the same name (in different parents): label them by the path given.
     runs = [Run(r.path, str(r.path), r.exp, r.columns, r.metrics) if labels.count(r.label) > 1
             else r for r in runs]
-    outdir = new_run_dir(getattr(args, 'out', None), 'compare')
     rows = comparison_rows(runs)
-    (outdir / 'comparison.csv').write_text(_csv_text(rows), encoding='utf-8')
-    figures = overlay_figures([(r.label, r.columns) for r in runs], outdir / 'figures',
-                              experiments=[r.exp for r in runs])
-    (outdir / 'comparison.md').write_text(_md_text(rows, figures, outdir), encoding='utf-8')
+    with staged_run_dir(getattr(args, 'out', None), 'compare') as staged:
+        tmp = staged.tmp
+        (tmp / 'comparison.csv').write_text(_csv_text(rows), encoding='utf-8')
+        figures = overlay_figures([(r.label, r.columns) for r in runs], tmp / 'figures',
+                                  experiments=[r.exp for r in runs])
+        (tmp / 'comparison.md').write_text(_md_text(rows, figures, tmp), encoding='utf-8')
+    outdir = staged.path
     print(f'comparison of {len(runs)} runs written to {outdir}')
     return 0

@@ -2,12 +2,21 @@
 
 A run directory holds ``config.yaml`` (the resolved experiment), ``table.csv``, ``metrics.json``,
 ``figures/*.png`` and ``report.md`` (and ``bag/`` for ``cartpend run``, written by the caller).
+
+:func:`staged_run_dir` writes one atomically: everything goes into a temporary sibling
+``.<name>.tmp-<pid>`` (same parent, so the same filesystem), renamed onto the target only when
+the whole directory is written. On any error the sibling is removed, so a run that fails with
+exit 2 leaves nothing behind; a directory is either absent or complete.
 """
 
 from __future__ import annotations
 
+import errno
+import os
 import re
-from collections.abc import Iterable, Mapping
+import shutil
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager, suppress
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -20,6 +29,7 @@ if TYPE_CHECKING:
     from cartpend_ros.core.params import Experiment
 
 _MAX_SUFFIX = 1000
+_TAKEN = (errno.ENOTEMPTY, errno.EEXIST)
 
 
 def utc_stamp(now: datetime | None = None) -> str:
@@ -134,3 +144,192 @@ def write_run_dir(rundir: str | Path, exp: Experiment, columns: Mapping[str, np.
     figures = paper_figures(columns, exp, rundir / 'figures')
     write_report(rundir, exp, metrics, figures, notes=list(extra_notes))
     return metrics
+
+
+class StagedRunDir:
+    """A run directory being written (see :func:`staged_run_dir`).
+
+    Attributes
+    ----------
+    tmp : the temporary sibling to write into while the block runs.
+    path : the run directory once committed, None before.
+    """
+
+    def __init__(self, tmp: Path, target: Path | None, parent: Path, stem: str) -> None:
+        self.tmp = tmp
+        self.path: Path | None = None
+        self._target = target  # the user's --out, or None for a numbered default
+        self._parent = parent
+        self._stem = stem
+
+    @property
+    def label(self) -> Path:
+        """The directory as the user knows it: the --out given, or the default's first name."""
+        return self._target if self._target is not None else self._parent / self._stem
+
+    def commit(self) -> Path:
+        """Rename the temporary sibling onto the run directory, atomically; returns it.
+
+        An explicit ``--out`` is replaced only if it is absent or an empty directory at the
+        instant of the rename (``rename(2)`` fails with ENOTEMPTY/EEXIST otherwise), so of two
+        runs into one empty ``--out`` exactly one wins. A default name is first reserved with
+        ``mkdir`` (the next free ``-2``, ``-3`` ... if taken), then replaced by the rename.
+        Idempotent.
+
+        Raises
+        ------
+        InputError
+            The target was filled (or became a file) meanwhile, or cannot be created; the
+            temporary sibling is then still there (the context manager removes it).
+        """
+        if self.path is not None:
+            return self.path
+        if self._target is not None:
+            try:
+                os.rename(self.tmp, self._target)
+            except OSError as exc:
+                if exc.errno in _TAKEN:
+                    msg = (f'--out {self._target} was filled by another process meanwhile; it '
+                           'is never overwritten (nothing written)')
+                elif exc.errno == errno.ENOTDIR:
+                    msg = f'--out {self._target} exists and is not a directory'
+                else:
+                    msg = f'cannot create --out {self._target}: {exc.strerror or exc}'
+                raise InputError(msg) from None
+            self.path = self._target
+            return self.path
+        for i in range(1, _MAX_SUFFIX + 1):
+            path = self._parent / (self._stem if i == 1 else f'{self._stem}-{i}')
+            try:
+                path.mkdir()
+                os.rename(self.tmp, path)
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                if exc.errno in _TAKEN:  # someone wrote into the name just reserved
+                    continue
+                msg = f'cannot create {path}: {exc.strerror or exc}'
+                raise InputError(msg) from None
+            self.path = path
+            return path
+        msg = (f'{self._parent}: {self._stem} and {self._stem}-2 ... {self._stem}-{_MAX_SUFFIX} '
+               'are all taken')
+        raise InputError(msg)
+
+
+@contextmanager
+def staged_run_dir(out: str | Path | None, name: str, *, base: str | Path = 'runs',
+                   stem: str | None = None) -> Iterator[StagedRunDir]:
+    """A new run directory, written atomically through a temporary sibling.
+
+    ``with staged_run_dir(args.out, exp.name) as run:`` write into ``run.tmp``; when the block
+    ends normally the sibling is renamed onto the run directory (:meth:`StagedRunDir.commit`,
+    which may also be called inside the block, e.g. to keep a failed run's files) and
+    ``run.path`` is set. When the block raises before the commit the sibling is removed with
+    everything in it (and any parent this call created), and an ``OSError`` (disk full, ...)
+    becomes an :class:`InputError` naming the run directory.
+
+    Parameters
+    ----------
+    out : the user's ``--out``: absent, or an empty directory (checked now and again, atomically,
+        at the commit). None: ``<base>/<stem>``, with ``-2``, ``-3`` ... if taken.
+    name : the experiment or command name of the default stem ``<UTC time>-<name>``.
+    base : parent of the default directories (created if missing).
+    stem : the default directory's name instead of ``<UTC time>-<name>`` (``analyze``:
+        ``<bag>-analysis``).
+
+    Raises
+    ------
+    InputError
+        ``out`` exists and is a file or a non-empty directory, a directory cannot be created,
+        the commit finds the target taken, or writing failed with an OSError.
+    """
+    target: Path | None = None
+    if out is not None:
+        target = Path(out)
+        if target.exists() or target.is_symlink():
+            if not target.is_dir():
+                msg = f'--out {target} exists and is not a directory'
+                raise InputError(msg)
+            if any(target.iterdir()):
+                msg = f'--out {target} exists and is not empty; it is never overwritten'
+                raise InputError(msg)
+        parent = target.parent
+        leaf = target.name or 'run'
+    else:
+        parent = Path(base)
+        leaf = stem or f'{utc_stamp()}-{safe_name(name)}'
+    created = _make_parents(parent, target)
+    tmp = _new_tmp(parent, leaf, created)
+    run = StagedRunDir(tmp, target, parent, leaf)
+    try:
+        yield run
+        run.commit()
+    except OSError as exc:
+        if run.path is not None:  # committed inside the block: the directory stays
+            raise
+        _discard(run, created)
+        msg = (f'cannot write the run directory {run.label}{_inside(run.tmp, exc.filename)}: '
+               f'{exc.strerror or exc} (nothing written)')
+        raise InputError(msg) from None
+    except BaseException:
+        _discard(run, created)
+        raise
+
+
+def _inside(tmp: Path, filename: object) -> str:
+    """`` (table.csv)``: the file of the run directory an OSError names, if any."""
+    if not isinstance(filename, (str, os.PathLike)):
+        return ''
+    try:
+        return f' ({Path(filename).relative_to(tmp)})'
+    except ValueError:
+        return f' ({os.fspath(filename)})'
+
+
+def _make_parents(parent: Path, target: Path | None) -> list[Path]:
+    """Create ``parent`` and its missing ancestors; the ones created, deepest first."""
+    missing: list[Path] = []
+    p = parent
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    try:
+        for d in reversed(missing):
+            d.mkdir(exist_ok=True)
+    except OSError as exc:
+        for d in missing:
+            _rmdir(d)
+        what = f'--out {target}' if target is not None else str(parent)
+        msg = f'cannot create {what}: {exc.strerror or exc}'
+        raise InputError(msg) from None
+    return missing
+
+
+def _new_tmp(parent: Path, leaf: str, created: list[Path]) -> Path:
+    for i in range(_MAX_SUFFIX):
+        tmp = parent / (f'.{leaf}.tmp-{os.getpid()}' + (f'-{i}' if i else ''))
+        try:
+            tmp.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            for d in created:
+                _rmdir(d)
+            msg = f'cannot create a directory in {parent}: {exc.strerror or exc}'
+            raise InputError(msg) from None
+        return tmp
+    msg = f'{parent}: cannot create a temporary directory for {leaf}'
+    raise InputError(msg)
+
+
+def _discard(run: StagedRunDir, created: list[Path]) -> None:
+    if run.path is None:
+        shutil.rmtree(run.tmp, ignore_errors=True)
+    for d in created:
+        _rmdir(d)
+
+
+def _rmdir(d: Path) -> None:
+    with suppress(OSError):  # not empty (someone else's now) or gone
+        d.rmdir()

@@ -25,6 +25,7 @@ import csv
 import io
 import re
 import warnings
+from collections import Counter
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -152,18 +153,28 @@ def read_table(path: str | Path) -> dict[str, F64]:
         The file is missing or unreadable, has no rows, a duplicate or missing base column,
         base columns out of order, or a cell that is not a number; the message names the file.
     """
+    from cartpend_ros.experiment.limits import CSV_HEADER_BYTES, TABLE_FILE_BYTES
+
     path = Path(path)
     try:
+        size = path.stat().st_size
+        if size > TABLE_FILE_BYTES.value:
+            msg = f'{path}: {TABLE_FILE_BYTES.exceeded("the run table", size)}'
+            raise InputError(msg)
         with path.open(encoding='utf-8', newline='') as f:
-            header = next(csv.reader(f), None)
-    except (OSError, UnicodeDecodeError) as exc:
+            line = f.readline(CSV_HEADER_BYTES.value + 1)
+        if len(line) > CSV_HEADER_BYTES.value:
+            msg = f'{path}: {CSV_HEADER_BYTES.exceeded("the header line", len(line))}'
+            raise InputError(msg)
+        header = next(csv.reader([line]), None)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
         msg = f'cannot read run table {path}: {exc}'
         raise InputError(msg) from None
     if not header:
         msg = f'{path}: empty file, expected a run-table header'
         raise InputError(msg)
     header = [h.strip() for h in header]
-    dup = sorted({h for h in header if header.count(h) > 1})
+    dup = sorted(h for h, count in Counter(header).items() if count > 1)
     if dup:
         msg = f'{path}: duplicate column(s) {", ".join(dup)}'
         raise InputError(msg)

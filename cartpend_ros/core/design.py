@@ -150,6 +150,10 @@ def closed_loop_poles(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> C128:
     return poles[order]
 
 
+MAX_DECAY = 1.0e6
+"""Largest decay rate mu accepted, 1/s: 2 mu P_bar must stay finite in the LMI."""
+
+
 def design_gain(
     A: ArrayLike,
     B: ArrayLike,
@@ -187,6 +191,10 @@ def design_gain(
         failed, or the returned C fails the re-check in numpy: (A + BC) P_bar + P_bar (A + BC)^T
         + 2 mu P_bar < 0, P_bar > 0, Re(poles) <= -mu, ||C|| <= gain_bound.
     """
+    if float(decay) > MAX_DECAY:  # before the heavy import: bad input is refused at once
+        msg = (f'decay must be <= {MAX_DECAY:g} 1/s (poles faster than that are beyond any '
+               f'sampled loop, and the LMI data would overflow), got {decay!r}')
+        raise InputError(msg)
     import cvxpy as cp  # heavy: imported only by the design
     from cvxpy.atoms.affine.bmat import bmat
 

@@ -13,8 +13,10 @@ import typing
 from collections.abc import Mapping
 from typing import Any
 
+from cartpend_ros.core.columns import REALTIME_COLUMNS, table_columns
 from cartpend_ros.core.params import Experiment, n_features
 from cartpend_ros.experiment.errors import Where
+from cartpend_ros.experiment.limits import TABLE_BYTES
 from cartpend_ros.experiment.rcl import format_float
 from cartpend_ros.experiment.schema import (
     ParamSpec,
@@ -67,16 +69,21 @@ def with_defaults(given: Mapping[str, object], where: Where, *,
 
 def _seconds_ns(x: float) -> int | None:
     """``x`` s in integer nanoseconds, or None if it is not a whole number of them."""
+    if not math.isfinite(x * 1e9):
+        return None
     ns = round(x * 1e9)
     return ns if math.isclose(ns / 1e9, x, rel_tol=1e-9, abs_tol=1e-15) else None
 
 
 def _cross_check(values: Mapping[str, object], where: Where) -> None:
     """The rules that involve more than one parameter (interfaces.md, model.md section 6)."""
+    n_columns = len(table_columns(0)) + len(REALTIME_COLUMNS)
     for rule, prefix in _FEATURE_RULES.items():
         psi = typing.cast(str, values[f'{prefix}.psi'])
         centres = typing.cast(tuple[float, ...], values[f'{prefix}.rbf_centers'])
         n = n_features(psi, centres)
+        if rule == 'n_ctrl':
+            n_columns += n
         for spec in parameter_specs():
             if spec.length == rule:
                 got = len(typing.cast(tuple[float, ...], values[spec.name]))
@@ -102,7 +109,12 @@ def _cross_check(values: Mapping[str, object], where: Where) -> None:
             raise where.err(name, f'{x!r} s is not a whole multiple of dt = {dt!r} s: write '
                             f'e.g. {format_float(k * dt_ns / 1e9)}')
 
-    multiple('duration', typing.cast(float, values['duration']))
+    duration = typing.cast(float, values['duration'])
+    _table_size(duration, dt, n_columns, where)
+    if round(duration * 1e9) < dt_ns:
+        raise where.err('duration', f'{duration!r} s is shorter than one step (dt = {dt!r} s): '
+                        f'write at least {format_float(dt)}')
+    multiple('duration', duration)
     start = typing.cast(float, values['fdi_attacker.attack.start'])
     stop = typing.cast(float, values['fdi_attacker.attack.stop'])
     multiple('fdi_attacker.attack.start', start)
@@ -112,6 +124,17 @@ def _cross_check(values: Mapping[str, object], where: Where) -> None:
                             f'after fdi_attacker.attack.start = {start!r} s, got {stop!r}')
         multiple('fdi_attacker.attack.stop', stop)
     multiple('fdi_attacker.attack.shift', typing.cast(float, values['fdi_attacker.attack.shift']))
+
+
+def _table_size(duration: float, dt: float, n_columns: int, where: Where) -> None:
+    """Refuse a run whose table (steps x columns x 8 bytes) exceeds CARTPEND_MAX_TABLE_BYTES:
+    every table (the loop's, the bag reader's) is allocated from these two numbers."""
+    steps = duration / dt
+    size = steps * n_columns * 8.0
+    if not size <= TABLE_BYTES.value:  # also inf
+        count = f'{steps:.4g} steps' if math.isfinite(size) else 'more steps than a float counts'
+        raise where.err('duration', f'{duration!r} s at dt = {dt!r} s is {count}: '
+                        + TABLE_BYTES.exceeded(f'a run table of {n_columns} columns', size))
 
 
 def _construct(cls: type, path: tuple[str, ...], values: Mapping[str, object]) -> Any:

@@ -15,6 +15,7 @@ from cartpend_ros.experiment.build import build_experiment
 from cartpend_ros.experiment.check import check_value
 from cartpend_ros.experiment.errors import Where, check_node, suggest
 from cartpend_ros.experiment.layout import file_values
+from cartpend_ros.experiment.limits import EXPERIMENT_BYTES, read_limited
 from cartpend_ros.experiment.overrides import apply_overrides, value_from_text
 from cartpend_ros.experiment.schema import SHARED, parameter_specs, spec_by_name
 from cartpend_ros.experiment.tree import parse_yaml
@@ -60,9 +61,10 @@ def experiment_from_text(text: str, name: str = 'experiment',
 
 
 def _read_file(path: str | Path) -> str:
-    """The text of an experiment file; ConfigError naming the file if it cannot be read."""
+    """The text of an experiment file; ConfigError naming the file if it cannot be read or is
+    larger than ``CARTPEND_MAX_EXPERIMENT_BYTES`` (refused before it is read)."""
     try:
-        return Path(path).read_text(encoding='utf-8')
+        return read_limited(path, EXPERIMENT_BYTES, 'the experiment file').decode('utf-8')
     except OSError as exc:
         msg = f'{path}: cannot read the experiment file: {exc.strerror or exc}'
         raise ConfigError(msg) from None

@@ -14,6 +14,7 @@ from typing import Literal, TypeAlias
 import yaml
 
 from cartpend_ros.experiment.errors import Where
+from cartpend_ros.experiment.limits import EXPERIMENT_BYTES, LIST_LENGTH, YAML_DEPTH
 from cartpend_ros.experiment.phrases import describe
 from cartpend_ros.experiment.rcl import format_float, plain_value, rcl_scalar
 from cartpend_ros.experiment.schema import Kind, Scalar
@@ -50,15 +51,18 @@ YamlNode: TypeAlias = YamlScalar | YamlSeq | YamlMap
 
 
 def parse_yaml(text: str, where: Where) -> YamlNode | None:
-    """One YAML document as a tree; tags, anchors, aliases and a second document refused."""
-    try:
-        events = list(yaml.parse(text, Loader=yaml.SafeLoader))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        line = f' (line {mark.line + 1})' if mark is not None else ''
-        problem = getattr(exc, 'problem', None) or type(exc).__name__
-        raise where.bare(f'not valid YAML: {problem}{line}') from None
-    it = iter(events)
+    """One YAML document as a tree; tags, anchors, aliases and a second document refused.
+
+    The events are consumed as the parser makes them, so a list longer than
+    ``CARTPEND_MAX_LIST_LENGTH`` or nesting deeper than ``CARTPEND_MAX_YAML_DEPTH``
+    (:mod:`~cartpend_ros.experiment.limits`) is refused where it crosses the limit, before
+    the rest of the text is parsed.
+    """
+    size = len(text.encode('utf-8', 'surrogatepass'))
+    if size > EXPERIMENT_BYTES.value:
+        raise where.bare(EXPERIMENT_BYTES.exceeded('the text', size))
+    bounds = _Bounds(YAML_DEPTH.value, LIST_LENGTH.value)
+    it = _events(text, where)
     root: YamlNode | None = None
     seen = False
     for ev in it:
@@ -67,8 +71,30 @@ def parse_yaml(text: str, where: Where) -> YamlNode | None:
                 raise where.at(_line(ev)).bare(
                     'more than one YAML document: one file is one experiment')
             seen = True
-            root = _node(next(it), it, where)
+            root = _node(next(it), it, where, bounds, 1)
     return root
+
+
+@dataclass(frozen=True)
+class _Bounds:
+    depth: int
+    length: int
+
+
+def _events(text: str, where: Where) -> Iterator[yaml.Event]:
+    """The parser's events, one at a time; a syntax error as ConfigError."""
+    events = yaml.parse(text, Loader=yaml.SafeLoader)
+    while True:
+        try:
+            ev = next(events)
+        except StopIteration:
+            return
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, 'problem_mark', None)
+            line = f' (line {mark.line + 1})' if mark is not None else ''
+            problem = getattr(exc, 'problem', None) or type(exc).__name__
+            raise where.bare(f'not valid YAML: {problem}{line}') from None
+        yield ev
 
 
 def _line(ev: yaml.Event) -> int:
@@ -76,9 +102,13 @@ def _line(ev: yaml.Event) -> int:
     return mark.line + 1 if mark is not None else 0
 
 
-def _node(ev: yaml.Event, it: Iterator[yaml.Event], where: Where) -> YamlNode:
+def _node(ev: yaml.Event, it: Iterator[yaml.Event], where: Where, bounds: _Bounds,
+          depth: int) -> YamlNode:
     line = _line(ev)
     here = where.at(line)
+    if depth > bounds.depth and isinstance(ev, (yaml.SequenceStartEvent,
+                                                yaml.MappingStartEvent)):
+        raise here.bare(YAML_DEPTH.exceeded('the nesting', depth))
     if isinstance(ev, yaml.AliasEvent):
         raise here.bare(f'alias *{ev.anchor} refused: anchors and aliases are not allowed, '
                         'write the value out')
@@ -104,17 +134,21 @@ def _node(ev: yaml.Event, it: Iterator[yaml.Event], where: Where) -> YamlNode:
         for item in it:
             if isinstance(item, yaml.SequenceEndEvent):
                 break
-            items.append(_node(item, it, where))
+            if len(items) == bounds.length:
+                raise here.bare(LIST_LENGTH.exceeded('a list', len(items) + 1))
+            items.append(_node(item, it, where, bounds, depth + 1))
         return YamlSeq(tuple(items), line)
     if isinstance(ev, yaml.MappingStartEvent):
         pairs: list[tuple[YamlScalar, YamlNode]] = []
         for kev in it:
             if isinstance(kev, yaml.MappingEndEvent):
                 break
-            key = _node(kev, it, where)
+            if len(pairs) == bounds.length:
+                raise here.bare(LIST_LENGTH.exceeded('a mapping', len(pairs) + 1))
+            key = _node(kev, it, where, bounds, depth + 1)
             if not isinstance(key, YamlScalar) or not key.text:
                 raise here.bare('a key must be a non-empty name')
-            pairs.append((key, _node(next(it), it, where)))
+            pairs.append((key, _node(next(it), it, where, bounds, depth + 1)))
         return YamlMap(tuple(pairs), line)
     raise here.bare(f'unexpected YAML event {type(ev).__name__}')
 

@@ -55,7 +55,7 @@ def locate_bag(path: str | Path) -> BagFiles:
     except (yaml.YAMLError, OSError, UnicodeDecodeError) as exc:
         warnings.append(f'{p / "metadata.yaml"} is unreadable ({type(exc).__name__}); '
                         'reading the .mcap files without it')
-    listed = [p / str(r) for r in (meta.get('relative_file_paths') or [])]
+    listed = [p / r for r in _relative_paths(meta, p)]
     files = [f for f in listed if f.is_file()]
     if listed and len(files) < len(listed):
         gone = ', '.join(str(f.name) for f in listed if not f.is_file())
@@ -70,21 +70,70 @@ def locate_bag(path: str | Path) -> BagFiles:
     return BagFiles(p, root, files, root.name, meta, warnings)
 
 
+def _relative_paths(meta: dict[str, Any], bag: Path) -> list[str]:
+    """``relative_file_paths`` of the metadata; BagError for one that leaves the bag."""
+    listed = meta.get('relative_file_paths') or []
+    if not isinstance(listed, list):
+        return []
+    root = bag.resolve()
+    out = []
+    for r in listed:
+        rel = str(r)
+        inside = (bag / rel).resolve()
+        if Path(rel).is_absolute() or '..' in Path(rel).parts or not inside.is_relative_to(root):
+            msg = (f'bag {bag}: metadata.yaml lists {rel!r}, a path outside the bag directory '
+                   '(refused: every relative_file_paths entry must stay inside it)')
+            raise BagError(msg)
+        out.append(rel)
+    return out
+
+
 def read_metadata(path: Path) -> dict[str, Any]:
     """The ``rosbag2_bagfile_information`` of a ``metadata.yaml``; {} if there is none.
 
     Raises
     ------
+    BagError
+        The file is larger than ``CARTPEND_MAX_METADATA_BYTES`` or holds an alias (refused
+        before it is parsed: a billion-laughs file expands to gigabytes).
     yaml.YAMLError, OSError, UnicodeDecodeError
         The file exists but cannot be read.
     """
-    import yaml
+    from cartpend_ros.experiment.limits import METADATA_BYTES, read_limited
 
     if not path.is_file():
         return {}
-    meta = yaml.safe_load(path.read_text(encoding='utf-8'))
+    text = read_limited(path, METADATA_BYTES, 'metadata.yaml', BagError).decode('utf-8')
+    meta = safe_yaml(text, str(path))
     info = meta.get('rosbag2_bagfile_information') if isinstance(meta, dict) else None
     return info if isinstance(info, dict) else {}
+
+
+def safe_yaml(text: str, what: str) -> Any:
+    """``yaml.safe_load`` of rosbag2 metadata, after its size is bounded and its aliases
+    refused (rosbag2 writes none; expanding them is how a 671-byte file becomes gigabytes).
+
+    Raises
+    ------
+    BagError
+        Larger than ``CARTPEND_MAX_METADATA_BYTES``, or an alias.
+    yaml.YAMLError
+        Not valid YAML.
+    """
+    import yaml
+
+    from cartpend_ros.experiment.limits import METADATA_BYTES
+
+    size = len(text.encode('utf-8', 'surrogatepass'))
+    if size > METADATA_BYTES.value:
+        raise BagError(f'{what}: {METADATA_BYTES.exceeded("the rosbag2 metadata", size)}')
+    for ev in yaml.parse(text, Loader=yaml.CSafeLoader if yaml.__with_libyaml__
+                         else yaml.SafeLoader):
+        if isinstance(ev, yaml.AliasEvent):
+            msg = (f'{what}: YAML alias *{ev.anchor} refused in the rosbag2 metadata '
+                   '(aliases can expand without bound)')
+            raise BagError(msg)
+    return yaml.safe_load(text)
 
 
 def custom_data(meta: Any) -> dict[str, str]:

@@ -102,6 +102,10 @@ def read_bag(path: str | Path) -> BagData:
         warnings.append(f'metadata.yaml counts {listed} messages, the MCAP holds '
                         f'{scan.n_messages}')
     columns = run_table(exp, scan, salvaged, warnings)
+    if not len(columns['t']):
+        msg = (f'bag {where}: no {STATE_TOPIC} message stamped on a step of the run (t = k dt '
+               f'for k = 0 ... {exp.n_steps() - 1}, dt = {exp.dt_ns} ns); nothing to tabulate')
+        raise BagError(msg)
     return BagData(exp, columns, warnings, scan.n_messages, salvaged, loc.root)
 
 

@@ -10,6 +10,7 @@ recorder died is read up to its last complete chunk: see :attr:`Scan.truncated`.
 
 from __future__ import annotations
 
+import re
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -21,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cartpend_ros.analysis.bag.cdr import JOINT_STATE, JointStateDecoder
-from cartpend_ros.analysis.bag.locate import custom_data
+from cartpend_ros.analysis.bag.locate import custom_data, safe_yaml
 from cartpend_ros.analysis.bag.sources import DECODED_TOPICS, EXPERIMENT_TOPIC
 from cartpend_ros.core.errors import BagError
 
@@ -163,19 +164,29 @@ class FileScan:
             self.messages(data, int(c), starts[sel], sizes[sel])
 
 
-def decompress(chunk: Any) -> bytes:
+def decompress(chunk: Any, where: str = 'bag') -> bytes:
     """The records of an mcap ``Chunk``, uncompressed (``zstd``, ``lz4`` or none), checked.
 
     ``zstandard`` and ``lz4.frame`` are called directly: mcap's ``get_chunk_data_stream``
-    wraps the result in a stream, and the bytes are what is needed.
+    wraps the result in a stream, and the bytes are what is needed. The declared size is
+    bounded (``CARTPEND_MAX_CHUNK_BYTES``) before anything is allocated, and no decompressor
+    is allowed more output than the chunk declares.
 
     Raises
     ------
+    BagError
+        The chunk declares more than ``CARTPEND_MAX_CHUNK_BYTES`` uncompressed (``where``
+        starts the message).
     CorruptError
         Unknown compression, its package missing, data that does not decompress, or a size or
         CRC that does not match the chunk's.
     """
+    from cartpend_ros.experiment.limits import CHUNK_BYTES
+
     comp = chunk.compression
+    size = int(chunk.uncompressed_size)
+    if size > CHUNK_BYTES.value:
+        raise BagError(f'{where}: {CHUNK_BYTES.exceeded("a chunk (uncompressed)", size)}')
     try:
         if comp == '':
             data: bytes = chunk.data
@@ -183,14 +194,17 @@ def decompress(chunk: Any) -> bytes:
             import zstandard
 
             try:
-                data = zstandard.ZstdDecompressor().decompress(
-                    chunk.data, max_output_size=chunk.uncompressed_size)
+                declared = zstandard.frame_content_size(chunk.data)
+                if declared > size:  # -1: not in the frame header
+                    raise ValueError(f'its frame declares {declared} bytes, the chunk {size}')
+                data = zstandard.ZstdDecompressor().decompress(chunk.data,
+                                                               max_output_size=size)
             except zstandard.ZstdError as exc:
                 raise ValueError(str(exc)) from None
         elif comp == 'lz4':
             import lz4.frame
 
-            data = lz4.frame.decompress(chunk.data)
+            data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=size)
         else:
             msg = f'unsupported chunk compression {comp!r}'
             raise CorruptError(msg)
@@ -200,11 +214,18 @@ def decompress(chunk: Any) -> bytes:
     except (RuntimeError, ValueError) as exc:  # zstd (above), lz4: RuntimeError
         msg = f'a {comp} chunk cannot be decompressed ({exc})'
         raise CorruptError(msg) from None
-    if len(data) != chunk.uncompressed_size:
+    if len(data) != size:
         raise CorruptError('a chunk is shorter than its declared size')
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise CorruptError('a chunk fails its CRC')
     return data
+
+
+def _claimed_length(exc: Exception) -> int:
+    """The length a record claimed, from mcap's RecordLengthLimitExceeded message (it keeps
+    no attribute); 0 if the message has none (then it is read as a truncation)."""
+    m = re.search(r'has length (\d+)', str(exc))
+    return int(m.group(1)) if m else 0
 
 
 def scan_file(scan: Scan, path: Path) -> None:
@@ -227,9 +248,11 @@ def scan_file(scan: Scan, path: Path) -> None:
     )
     from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 
+    from cartpend_ros.experiment.limits import CHUNK_BYTES
     from cartpend_ros.thirdparty import mcap_records
 
     fs = FileScan(scan, path)
+    record_limit = CHUNK_BYTES.value
     try:
         size = path.stat().st_size
         f = path.open('rb')
@@ -239,7 +262,7 @@ def scan_file(scan: Scan, path: Path) -> None:
     seen_header = data_end = footer = False
     with f:
         try:
-            for rec in mcap_records(f, record_size_limit=max(size, 1)):
+            for rec in mcap_records(f, record_size_limit=max(min(size, record_limit), 1)):
                 if not seen_header:
                     if not isinstance(rec, Header):
                         msg = (f'bag {path}: corrupt MCAP header (the first record is a '
@@ -247,7 +270,7 @@ def scan_file(scan: Scan, path: Path) -> None:
                         raise BagError(msg)
                     seen_header = True
                 elif isinstance(rec, Chunk):
-                    fs.chunk_records(decompress(rec))
+                    fs.chunk_records(decompress(rec, f'bag {path}'))
                     scan.chunks += 1
                     scan.last_time_ns = max(scan.last_time_ns, rec.message_end_time)
                 elif isinstance(rec, Message):
@@ -259,8 +282,9 @@ def scan_file(scan: Scan, path: Path) -> None:
                 elif isinstance(rec, Schema):
                     fs.schemas[rec.id] = rec.name
                 elif isinstance(rec, Metadata) and rec.name == 'rosbag2':
-                    scan.custom_data.update(custom_data(
-                        yaml.safe_load(rec.metadata.get('serialized_metadata', '')) or {}))
+                    scan.custom_data.update(custom_data(safe_yaml(
+                        rec.metadata.get('serialized_metadata', ''),
+                        f'bag {path}: its rosbag2 metadata record') or {}))
                 elif isinstance(rec, DataEnd):
                     data_end = True
                 elif isinstance(rec, Footer):
@@ -278,7 +302,13 @@ def scan_file(scan: Scan, path: Path) -> None:
                 else:
                     msg = f'bag {path}: corrupt MCAP header ({type(exc).__name__}: {exc})'
                 raise BagError(msg.replace(': )', ')')) from None
-            # the size limit is the file's: a longer record is one the file cuts short
+            if isinstance(exc, RecordLengthLimitExceeded) and size > record_limit \
+                    and _claimed_length(exc) <= size:
+                what = 'a record'
+                raise BagError(f'bag {path}: '
+                               f'{CHUNK_BYTES.exceeded(what, _claimed_length(exc))}') from None
+            # below the limit, the file's size is the limit: a longer record is one the file
+            # cuts short
             ended = isinstance(exc, (EndOfFile, struct.error, RecordLengthLimitExceeded))
             scan.truncated = (
                 ('it ends in its summary' if footer or data_end else
