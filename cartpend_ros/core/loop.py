@@ -92,6 +92,7 @@ from cartpend_ros.core.signals import (
     reference_input,
 )
 from cartpend_ros.core.streaming import acc_rows, accumulate_lanes, init_acc
+from cartpend_ros.core.streaming import scratch_rows as acc_scratch_rows
 
 F64 = NDArray[np.float64]
 
@@ -172,7 +173,7 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     nsel = sel.shape[0]
     ACC = np.empty((acc_rows(n) if stream else 0, nb))
     WR = np.ascontiguousarray(WREF.T)  # (n, nb)
-    ACCTMP = np.empty(max(n, 1))
+    ACCTMP = np.empty((acc_scratch_rows(n), nb))
     if stream:
         init_acc(ACC, SETTLE_FLOOR)
     for b in range(nb):

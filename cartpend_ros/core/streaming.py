@@ -122,10 +122,46 @@ def row_sum(v: F64, n: int) -> float:
 
 
 @njit(cache=True)
+def row_sum_lanes(V: F64, o: int, n: int, OUT: F64, R: F64) -> None:
+    """OUT[b] = :func:`row_sum` of rows o ... o + n - 1 of V (lanes last) for every lane b,
+    lane by lane in vector instructions; R: (8, nb) scratch."""
+    nb = OUT.shape[0]
+    if n < 8:
+        for b in range(nb):
+            OUT[b] = 0.0
+        for i in range(n):
+            for b in range(nb):
+                OUT[b] += V[o + i, b]
+        return
+    for j in range(8):
+        for b in range(nb):
+            R[j, b] = V[o + j, b]
+    i = 8
+    while i < n - (n % 8):
+        for j in range(8):
+            for b in range(nb):
+                R[j, b] += V[o + i + j, b]
+        i += 8
+    for b in range(nb):
+        OUT[b] = ((R[0, b] + R[1, b]) + (R[2, b] + R[3, b])) + ((R[4, b] + R[5, b])
+                                                                 + (R[6, b] + R[7, b]))
+    while i < n:
+        for b in range(nb):
+            OUT[b] += V[o + i, b]
+        i += 1
+
+
+@njit(cache=True)
+def scratch_rows(n: int) -> int:
+    """Rows of the scratch of :func:`accumulate_lanes` (one column per lane)."""
+    return 2 * max(n, 1) + 8 + 4
+
+
+@njit(cache=True)
 def accumulate_lanes(k: int, n_steps: int, k_settle: int, E: F64, TAU: F64, CMD: F64,
                      SIG: F64, ACT: F64, S: F64, DR: F64, LAM: F64, WH: F64, o_w: int,
                      PSI: F64, o_psi: int, n: int, WREF: F64, ETA: F64, fraction: float,
-                     bound: float, with_lambda: bool, ACC: F64, tmp: F64) -> None:
+                     bound: float, with_lambda: bool, ACC: F64, T: F64) -> None:
     """Add row k of every lane to the accumulator ``ACC`` (see the module docstring).
 
     Parameters
@@ -138,79 +174,100 @@ def accumulate_lanes(k: int, n_steps: int, k_settle: int, E: F64, TAU: F64, CMD:
     PSI, o_psi : Psi_ctrl(e_k) in rows o_psi ... of PSI (the controller's scratch).
     WREF : the attacker's W (n, nb) (zeros when not comparable; the caller decides).
     ETA : eta of Theorem 1 (nb,); ``fraction`` the settling band's fraction of the peak,
-        ``bound`` Theorem 1's 1/4. ``tmp`` scratch (>= n).
+        ``bound`` Theorem 1's 1/4. ``T`` scratch (:func:`scratch_rows`, nb).
+
+    Every quantity is one pass over the lanes (vector instructions); the settled window and
+    the last row are the same for every lane.
     """
     nb = ACC.shape[1]
     settled = k >= k_settle
-    last = k == n_steps - 1
+    m = max(n, 1)
+    D2, PW, R, BAD = 0, m, 2 * m, 2 * m + 8
+    WERR, DSIG = BAD + 1, BAD + 2
     for b in range(nb):
-        bad = 0.0
-        for j in range(4):
+        T[BAD, b] = (TAU[b] + CMD[b] + SIG[b] + S[b] + ACT[b] + DR[b]) * 0.0
+    for j in range(4):
+        for b in range(nb):
             e = E[j, b]
             a = abs(e)
-            bad += e * 0.0
+            T[BAD, b] += e * 0.0
             _add(ACC, SUM_E2 + j, b, e * e)
             _add(ACC, SUM_EA + j, b, a)
-            if a > ACC[A_MAX_E + j, b]:
-                ACC[A_MAX_E + j, b] = a
-            if settled:
+            mx = ACC[A_MAX_E + j, b]
+            ACC[A_MAX_E + j, b] = a if a > mx else mx
+        if settled:
+            for b in range(nb):
+                e = E[j, b]
+                a = abs(e)
                 _add(ACC, SUM_E2S + j, b, e * e)
                 _add(ACC, SUM_EAS + j, b, a)
-                if a > ACC[A_MAX_ES + j, b]:
-                    ACC[A_MAX_ES + j, b] = a
-            if j < 2:
+                mx = ACC[A_MAX_ES + j, b]
+                ACC[A_MAX_ES + j, b] = a if a > mx else mx
+        if j < 2:
+            for b in range(nb):
+                a = abs(E[j, b])
                 if a > ACC[A_PEAK + j, b]:
                     ACC[A_PEAK + j, b] = a
+                    # the band of the new peak, max(fraction peak, floor): the old band is
+                    # max(fraction old peak, floor) <= it
                     ACC[A_BAND + j, b] = max(fraction * a, ACC[A_BAND + j, b])
                 if a > ACC[A_BAND + j, b]:
                     ACC[A_LAST + j, b] = k
+    for b in range(nb):
         tau = TAU[b]
         cmd = CMD[b]
         sig = SIG[b]
-        s = S[b]
-        bad += (tau + cmd + sig + s + ACT[b] + DR[b]) * 0.0
         _add(ACC, SUM_TAU2, b, tau * tau)
         _add(ACC, SUM_CMD2, b, cmd * cmd)
         _add(ACC, SUM_SIG2, b, sig * sig)
-        if abs(tau) > ACC[A_MAX_TAU, b]:
-            ACC[A_MAX_TAU, b] = abs(tau)
-        if k > 0:
-            _add(ACC, SUM_CHAT, b, abs(tau - ACC[A_PREV_TAU, b]))
-            _add(ACC, SUM_CHAT_CMD, b, abs(cmd - ACC[A_PREV_CMD, b]))
-        ACC[A_PREV_TAU, b] = tau
-        ACC[A_PREV_CMD, b] = cmd
-        _add(ACC, SUM_S2, b, s * s)
-        if ACT[b] != 0.0:
-            ACC[A_N_ACTIVE, b] += 1.0
-        # ||W_hat_k - W||, then its square, as numpy's norm(axis=1) and _rms compute them
-        for i in range(n):
-            d = WH[o_w + i, b] - WREF[i, b]
-            tmp[i] = d * d
-            bad += WH[o_w + i, b] * 0.0
-        werr = np.sqrt(row_sum(tmp, n))
-        _add(ACC, SUM_W2, b, werr * werr)
-        for i in range(n):
-            tmp[i] = PSI[o_psi + i, b] * WH[o_w + i, b]
-        dsig = row_sum(tmp, n) - sig
-        _add(ACC, SUM_D2, b, dsig * dsig)
-        if settled:
-            _add(ACC, SUM_S2S, b, s * s)
-            _add(ACC, SUM_W2S, b, werr * werr)
-            _add(ACC, SUM_D2S, b, dsig * dsig)
-            _add(ACC, SUM_SIG2S, b, sig * sig)
-        if with_lambda:
+        _add(ACC, SUM_S2, b, S[b] * S[b])
+        mx = ACC[A_MAX_TAU, b]
+        ACC[A_MAX_TAU, b] = abs(tau) if abs(tau) > mx else mx
+        ACC[A_N_ACTIVE, b] += 1.0 if ACT[b] != 0.0 else 0.0
+    if k > 0:
+        for b in range(nb):
+            _add(ACC, SUM_CHAT, b, abs(TAU[b] - ACC[A_PREV_TAU, b]))
+            _add(ACC, SUM_CHAT_CMD, b, abs(CMD[b] - ACC[A_PREV_CMD, b]))
+    for b in range(nb):
+        ACC[A_PREV_TAU, b] = TAU[b]
+        ACC[A_PREV_CMD, b] = CMD[b]
+    # ||W_hat_k - W|| and sigma_hat_k, summed in numpy's order of a row (norm(axis=1), sum)
+    for i in range(n):
+        for b in range(nb):
+            w = WH[o_w + i, b]
+            d = w - WREF[i, b]
+            T[D2 + i, b] = d * d
+            T[PW + i, b] = PSI[o_psi + i, b] * w
+            T[BAD, b] += w * 0.0
+    row_sum_lanes(T, D2, n, T[WERR], T[R:R + 8])
+    row_sum_lanes(T, PW, n, T[DSIG], T[R:R + 8])
+    for b in range(nb):
+        werr = np.sqrt(T[WERR, b])
+        T[WERR, b] = werr * werr
+        T[DSIG, b] -= SIG[b]
+        _add(ACC, SUM_W2, b, T[WERR, b])
+        _add(ACC, SUM_D2, b, T[DSIG, b] * T[DSIG, b])
+    if settled:
+        for b in range(nb):
+            _add(ACC, SUM_S2S, b, S[b] * S[b])
+            _add(ACC, SUM_W2S, b, T[WERR, b])
+            _add(ACC, SUM_D2S, b, T[DSIG, b] * T[DSIG, b])
+            _add(ACC, SUM_SIG2S, b, SIG[b] * SIG[b])
+    if with_lambda:
+        for b in range(nb):
             lam = LAM[b]
-            bad += lam * 0.0
+            T[BAD, b] += lam * 0.0
             _add(ACC, SUM_LAM, b, lam)
-            if lam < ACC[A_LAM_MIN, b]:
-                ACC[A_LAM_MIN, b] = lam
-            if lam > ACC[A_LAM_MAX, b]:
-                ACC[A_LAM_MAX, b] = lam
-            if ETA[b] * lam > bound:
-                ACC[A_N_THM, b] += 1.0
-        if bad != 0.0:  # NaN: some value of the row is not finite
-            ACC[A_N_BAD, b] += 1.0
-        if last:
+            lo = ACC[A_LAM_MIN, b]
+            ACC[A_LAM_MIN, b] = lam if lam < lo else lo
+            hi = ACC[A_LAM_MAX, b]
+            ACC[A_LAM_MAX, b] = lam if lam > hi else hi
+            ACC[A_N_THM, b] += 1.0 if ETA[b] * lam > bound else 0.0
+    for b in range(nb):
+        ACC[A_N_BAD, b] += 0.0 if T[BAD, b] == 0.0 else 1.0  # NaN: a value is not finite
+    if k == n_steps - 1:
+        for b in range(nb):
             ACC[A_FINAL_DR, b] = DR[b]
-            for i in range(n):
+        for i in range(n):
+            for b in range(nb):
                 ACC[A_FINAL_W + i, b] = WH[o_w + i, b]
