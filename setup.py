@@ -18,7 +18,7 @@ setup(
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/scripts', sorted(glob('scripts/*.py'))),
     ],
-    package_data={package_name: ['py.typed']},
+    package_data={package_name: ['py.typed', 'analysis/cartpend.mplstyle']},
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='cartpend_ros developers',

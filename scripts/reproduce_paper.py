@@ -5,8 +5,8 @@
 
 Runs, offline through the compiled core (the same numbers as the graph in lockstep mode), the
 paper experiment and the designed one (L = B+, LMI gain with decay 0.5) in the variants of the
-comparison table, writes the paper's figures of config/paper.yaml to ``<out>/figures/`` and the
-table to ``<out>/paper_study.md``.
+comparison table, writes the figures of the paper preset and of the designed one (PNG at 300 dpi
+and PDF) to ``<out>/figures/`` and the table to ``<out>/paper_study.md``. About a minute here.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 
 from cartpend_ros.analysis.metrics import compute_metrics
-from cartpend_ros.analysis.rundir import write_run_dir
+from cartpend_ros.analysis.plots import FigureOptions, paper_figures
 from cartpend_ros.core.loop import simulate_batch
 from cartpend_ros.experiment import load_experiment
 
@@ -82,11 +82,11 @@ def main() -> int:
         if vname != 'attack, ISMC (paper)':
             continue
         with tempfile.TemporaryDirectory() as tmp:
-            rundir = Path(tmp) / 'run'
-            rundir.mkdir()
-            write_run_dir(rundir, res.experiment, res.columns)
-            for png in sorted((rundir / 'figures').glob('*.png')):
-                shutil.copy(png, out / 'figures' / f'{cname}_{png.name}')
+            figdir = Path(tmp) / 'figures'
+            paper_figures(res.columns, res.experiment, figdir,
+                          options=FigureOptions(formats=('png', 'pdf'), dpi=300))
+            for f in sorted(figdir.iterdir()):
+                shutil.copy(f, out / 'figures' / f'{cname}_{f.name}')
     return 0
 
 

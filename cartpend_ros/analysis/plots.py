@@ -2,11 +2,23 @@
 
 matplotlib is imported inside the functions, with the Agg canvas and no pyplot, so the figures
 need no display, leave no global state behind and the rest of the package stays light.
+
+Each figure is titled by its caption (:data:`FIGURE_CAPTIONS`) and a short description of the
+run (controller, attack), and drawn in the style ``cartpend.mplstyle`` beside this module.
+Three environment variables choose the output: ``CARTPEND_MPLSTYLE`` (a matplotlib style name
+or a ``.mplstyle`` file, instead of ours), ``CARTPEND_FIGURE_FORMATS`` (comma-separated, of
+png, pdf, svg; default png; the first is the one the report embeds) and ``CARTPEND_FIGURE_DPI``
+(the raster resolution, default 120). ``scripts/reproduce_paper.py`` writes PNG at 300 dpi and
+PDF.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import contextlib
+import os
+import re
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,6 +31,7 @@ from cartpend_ros.analysis.metrics import (
     weight_matrix,
     weights_comparable,
 )
+from cartpend_ros.core.errors import InputError
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -36,7 +49,81 @@ OVERLAY_FIGURES: tuple[str, ...] = (
 )
 """File names written by :func:`overlay_figures` (the last only if some run is comparable)."""
 
-_DPI = 120
+FIGURE_CAPTIONS: dict[str, str] = {
+    'fig1_paths': 'Figure 1: cart position and pendulum angle against the reference',
+    'fig2_errors': 'Figure 2: tracking errors e₁ … e₄',
+    'fig3_sliding_surface': 'Figure 3: sliding variable S (26)',
+    'fig4_weights': 'Figure 4: weight estimates Ŵ against the attack weights W',
+    'fig5_forces': 'Figure 5: commanded force, applied force and attack',
+    'fig6_attack': 'Attack signal σ and its estimate σ̂ = Ψ(e)Ŵ',
+}
+"""Caption of each figure (by file stem), the title of the figure and of its report entry."""
+
+STYLE_FILE = Path(__file__).with_name('cartpend.mplstyle')
+FORMATS = ('png', 'pdf', 'svg')
+DEFAULT_DPI = 120
+
+
+@dataclass(frozen=True)
+class FigureOptions:
+    """Output formats (the first is embedded in reports), raster dpi and matplotlib style."""
+
+    formats: tuple[str, ...] = ('png',)
+    dpi: int = DEFAULT_DPI
+    style: str = str(STYLE_FILE)
+
+
+def figure_options(env: Mapping[str, str] | None = None) -> FigureOptions:
+    """The options chosen by ``CARTPEND_FIGURE_FORMATS``, ``CARTPEND_FIGURE_DPI`` and
+    ``CARTPEND_MPLSTYLE`` (see the module docstring).
+
+    Raises
+    ------
+    InputError
+        A value that is not one of the formats, not an integer dpi in 50 ... 1200, or a style
+        that is neither a file nor one of matplotlib's style names.
+    """
+    e = os.environ if env is None else env
+    formats = tuple(f.strip().lower() for f in e.get('CARTPEND_FIGURE_FORMATS', 'png').split(',')
+                    if f.strip())
+    bad = [f for f in formats if f not in FORMATS]
+    if not formats or bad:
+        msg = (f'CARTPEND_FIGURE_FORMATS={e.get("CARTPEND_FIGURE_FORMATS")!r}: expected a '
+               f'comma-separated list of {", ".join(FORMATS)}')
+        raise InputError(msg)
+    text = e.get('CARTPEND_FIGURE_DPI', str(DEFAULT_DPI)).strip()
+    if not re.fullmatch(r'[0-9]{2,4}', text) or not 50 <= int(text) <= 1200:
+        msg = f'CARTPEND_FIGURE_DPI={text!r}: expected an integer from 50 to 1200'
+        raise InputError(msg)
+    style = e.get('CARTPEND_MPLSTYLE', '') or str(STYLE_FILE)
+    if not Path(style).is_file():
+        import matplotlib.style
+
+        if style not in matplotlib.style.available:
+            msg = (f'CARTPEND_MPLSTYLE={style!r}: neither a style file nor one of '
+                   "matplotlib's styles (matplotlib.style.available)")
+            raise InputError(msg)
+    return FigureOptions(formats, int(text), style)
+
+
+@contextlib.contextmanager
+def _styled(opts: FigureOptions) -> Iterator[None]:
+    import matplotlib.style
+
+    with matplotlib.style.context(opts.style):
+        yield
+
+
+def run_label(exp: Experiment) -> str:
+    """What ran, in a few words: the controller and the attack (for figure titles)."""
+    names = {'ismc': 'ISMC', 'state_feedback': 'state feedback', 'lqr': 'LQR (baseline)',
+             'smc': 'conventional SMC (baseline)'}
+    c = exp.ismc_controller
+    ctrl = names.get(c.control, c.control)
+    if c.control == 'ismc' and not c.compensation:
+        ctrl += ' without compensation'
+    att = exp.fdi_attacker.attack.type
+    return f'{ctrl}; {"no attack" if att == "none" else f"attack {att}"}'
 
 
 def _figure(nrows: int = 1, *, height: float = 3.6) -> tuple[Figure, Any]:
@@ -65,13 +152,21 @@ def _legend(ax: Any) -> None:
     ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small', borderaxespad=0.0)
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=_DPI)
-    return path
+def _save(fig: Figure, path: Path, opts: FigureOptions = FigureOptions()) -> Path:
+    """Write ``fig`` as ``path`` in every format of ``opts``; the path of the first format."""
+    out = [path.with_suffix(f'.{f}') for f in opts.formats]
+    for p in out:
+        fig.savefig(p, dpi=opts.dpi)
+    return out[0]
+
+
+def _title(fig: Figure, stem: str, exp: Experiment) -> None:
+    fig.suptitle(f'{FIGURE_CAPTIONS[stem]}\n{escape_mathtext(run_label(exp))}',
+                 fontsize='medium')
 
 
 def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
-                  outdir: str | Path) -> list[Path]:
+                  outdir: str | Path, *, options: FigureOptions | None = None) -> list[Path]:
     """Write the run's figures as PNG files into ``outdir`` (created if needed).
 
     Parameters
@@ -79,18 +174,31 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     columns : run table, column name -> (n,) array.
     exp : the experiment (name for titles, the attacker's W, the controller's Psi).
     outdir : directory for the files of :data:`PAPER_FIGURES`.
+    options : formats, dpi and style (default: :func:`figure_options` from the environment).
 
     Returns
     -------
     list of Path
-        The files written, in the order of :data:`PAPER_FIGURES`.
+        The files written in the first format, in the order of :data:`PAPER_FIGURES` (the
+        other formats beside them, same stem).
     """
+    opts = figure_options() if options is None else options
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     col = {k: np.asarray(v, dtype=np.float64) for k, v in columns.items()}
+    with _styled(opts):
+        return _paper_figures(col, exp, outdir, opts)
+
+
+def _paper_figures(col: dict[str, np.ndarray], exp: Experiment, outdir: Path,
+                   opts: FigureOptions) -> list[Path]:
     t = col['t']
-    name = escape_mathtext(exp.name)
     paths: list[Path] = []
+
+    def save(fig: Figure, i: int) -> None:
+        stem = Path(PAPER_FIGURES[i]).stem
+        _title(fig, stem, exp)
+        paths.append(_save(fig, outdir / PAPER_FIGURES[i], opts))
 
     # Figure 1: paths, actual solid, reference dashed.
     fig, (ax1, ax2) = _figure(2, height=2.8)
@@ -102,8 +210,7 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     ax2.plot(t, col['theta_ref'], '--', label=r'$\theta_d$ (reference)')
     ax2.set_ylabel('pendulum angle (rad)')
     _legend(ax2)
-    fig.suptitle(f'{name}: cart and pendulum paths against the reference')
-    paths.append(_save(fig, outdir / PAPER_FIGURES[0]))
+    save(fig, 0)
 
     # Figure 2: tracking errors e_1 ... e_4.
     E = error_matrix(col)
@@ -116,8 +223,7 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
         ax.axhline(0.0, color='k', lw=0.6)
         ax.set_ylabel(f'$e_{j + 1}$ ({unit})')
         _legend(ax)
-    fig.suptitle(f'{name}: tracking errors')
-    paths.append(_save(fig, outdir / PAPER_FIGURES[1]))
+    save(fig, 1)
 
     # Figure 3: sliding variable S (26).
     fig, (ax,) = _figure()
@@ -125,8 +231,7 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     ax.axhline(0.0, color='k', lw=0.6)
     ax.set_ylabel('sliding variable S (-)')
     _legend(ax)
-    ax.set_title(f'{name}: sliding surface (26)')
-    paths.append(_save(fig, outdir / PAPER_FIGURES[2]))
+    save(fig, 2)
 
     # Figure 4: weight estimates against the attacker's weights.
     W_hat = weight_matrix(col)
@@ -141,11 +246,9 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     if W_hat.shape[1]:
         ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small',
                   borderaxespad=0.0, ncol=1 if W_hat.shape[1] <= 6 else 2)
-    title = rf'{name}: weight estimates $\hat{{W}}$ (24)'
-    title += ' against the attack weights W (dashed)' if comparable else (
-        ' (not comparable with the attacker\'s W)')
-    ax.set_title(title)
-    paths.append(_save(fig, outdir / PAPER_FIGURES[3]))
+    ax.set_title('attack weights W dashed' if comparable else
+                 'not comparable with the attacker\'s W', fontsize='small')
+    save(fig, 3)
 
     # Figure 5: commanded force, applied force and attack.
     fig, (ax1, ax2) = _figure(2, height=2.6)
@@ -157,8 +260,8 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     ax2.axhline(0.0, color='k', lw=0.6)
     ax2.set_ylabel('attack (N)')
     _legend(ax2)
-    fig.suptitle(f'{name}: control forces')
-    paths.append(_save(fig, outdir / PAPER_FIGURES[4]))
+    _zoom_inset(ax1, t, col['effort'], col['effort_cmd'])
+    save(fig, 4)
 
     # Figure 6: the attack and the controller's estimate of it.
     sig_hat = sigma_estimate(col, exp)
@@ -168,9 +271,28 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
         ax.plot(t, sig_hat, '--', label=r'estimate $\hat{\sigma} = \Psi(e)\,\hat{W}$')
     ax.set_ylabel('attack (N)')
     _legend(ax)
-    ax.set_title(f'{name}: FDI attack signal and its estimate')
-    paths.append(_save(fig, outdir / PAPER_FIGURES[5]))
+    save(fig, 5)
     return paths
+
+
+def _zoom_inset(ax: Any, t: np.ndarray, applied: np.ndarray, commanded: np.ndarray) -> None:
+    """Where the force chatters (over its last 20 control periods it swings by more than a
+    twentieth of its whole range), an inset of those periods shows commanded and applied force
+    apart."""
+    if len(t) < 50:
+        return
+    dt = float(t[1] - t[0])
+    band = float(np.ptp(commanded[-20:]))
+    span = float(np.ptp(commanded)) or 1.0
+    if not band > 0.05 * span:
+        return
+    k = max(len(t) - 20, 0)
+    ins = ax.inset_axes((0.58, 0.08, 0.38, 0.38))
+    ins.plot(t[k:], applied[k:], lw=1.0, marker='.', ms=3)
+    ins.plot(t[k:], commanded[k:], '--', lw=1.0, marker='.', ms=3)
+    ins.set_title(f'last {len(t) - k} steps (dt = {dt * 1e3:g} ms)', fontsize='x-small')
+    ins.tick_params(labelsize='x-small')
+    ins.grid(True, alpha=0.3)
 
 
 def overlay_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray]]], outdir: str | Path,
@@ -199,6 +321,14 @@ def overlay_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray]]], outdir
         raise ValueError(msg)
     tables = [(label, {k: np.asarray(v, dtype=np.float64) for k, v in col.items()})
               for label, col in runs]
+    opts = figure_options()
+    with _styled(opts):
+        return _overlay_figures(tables, exps, outdir, opts)
+
+
+def _overlay_figures(tables: list[tuple[str, dict[str, np.ndarray]]],
+                     exps: list[Experiment | None], outdir: Path, opts: FigureOptions
+                     ) -> list[Path]:
     paths: list[Path] = []
     specs = [
         (OVERLAY_FIGURES[0], r'cart error $e_1 = x - x_d$ (m)', 'cart position error'),
@@ -214,7 +344,7 @@ def overlay_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray]]], outdir
         ax.set_ylabel(ylabel)
         _legend(ax)
         ax.set_title(f'comparison: {what}')
-        paths.append(_save(fig, outdir / fname))
+        paths.append(_save(fig, outdir / fname, opts))
 
     werrs = [(label, col['t'], weight_error_norm(col, exp))
              for (label, col), exp in zip(tables, exps, strict=True) if exp is not None]
@@ -226,5 +356,5 @@ def overlay_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray]]], outdir
         ax.set_ylabel(r'weight error $\|\hat{W} - W\|$ (N)')
         _legend(ax)
         ax.set_title('comparison: weight estimation error')
-        paths.append(_save(fig, outdir / OVERLAY_FIGURES[3]))
+        paths.append(_save(fig, outdir / OVERLAY_FIGURES[3], opts))
     return paths

@@ -8,19 +8,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from cartpend_ros.analysis.metrics import METRICS, THEOREM1_BOUND
+from cartpend_ros.analysis.plots import FIGURE_CAPTIONS
 
 if TYPE_CHECKING:
     from cartpend_ros.core.params import Experiment
 
 _MODEL_NAMES = {'linear': 'linearized model (2)', 'nonlinear': 'nonlinear model (1)'}
-_CAPTIONS = {
-    'fig1_paths.png': 'Figure 1: cart position and pendulum angle against the reference',
-    'fig2_errors.png': 'Figure 2: tracking errors e₁ … e₄',
-    'fig3_sliding_surface.png': 'Figure 3: sliding variable S (26)',
-    'fig4_weights.png': 'Figure 4: weight estimates Ŵ against the attack weights W',
-    'fig5_forces.png': 'Figure 5: commanded force, applied force and attack',
-    'fig6_attack.png': 'Attack signal σ and its estimate σ̂ = Ψ(e)Ŵ',
-}
 
 
 def fmt(value: float) -> str:
@@ -154,7 +147,7 @@ def write_report(rundir: str | Path, exp: Experiment, metrics: Mapping[str, floa
             rel = p.resolve().relative_to(rundir.resolve())
         except ValueError:
             rel = p  # already relative to the run directory
-        caption = _CAPTIONS.get(p.name, p.stem)
+        caption = FIGURE_CAPTIONS.get(p.stem, p.stem)
         lines += [f'![{caption}]({rel.as_posix()})', '', f'*{caption}*', '']
     path = rundir / 'report.md'
     path.write_text('\n'.join(lines), encoding='utf-8')

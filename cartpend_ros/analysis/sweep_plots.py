@@ -38,6 +38,14 @@ PLOT_METRICS: tuple[str, ...] = (
 """Metrics drawn in the summary figures (all of them are in samples.csv)."""
 
 _DPI = 110
+_SUBSCRIPTS = str.maketrans('0123456789', '₀₁₂₃₄₅₆₇₈₉')
+_INDEX = re.compile(r'\[([0-9]+)\]')
+
+
+def one_based(name: str) -> str:
+    """A parameter name as the paper writes it: ``fdi_attacker.attack.W[1]`` (the override
+    syntax, 0-based) becomes ``fdi_attacker.attack.W₂`` (1-based, as W₂ in the text)."""
+    return _INDEX.sub(lambda m: str(int(m.group(1)) + 1).translate(_SUBSCRIPTS), name)
 
 
 class SweepAxis(Protocol):
@@ -163,14 +171,18 @@ def _plot_1d(design: SweepDesign, results: Sequence[SweepResult], metrics: list[
     fig, axes = _figure(len(metrics), 1, height=2.6)
     x: Any = list(axis.values) if axis.numeric else list(range(axis.size))
     for ax, m in zip(axes[:, 0], metrics, strict=True):
-        ax.plot(x, metric_values(results, m), 'o-', ms=4)
+        y = metric_values(results, m)
+        ax.plot(x, y, 'o-', ms=4)
+        finite = y[np.isfinite(y)]
+        if finite.size and float(finite.min()) >= 0.0:
+            ax.set_ylim(bottom=0.0)  # a non-negative metric from 0: no exaggerated gaps
         ax.set_ylabel(escape_mathtext(metric_label(m)), fontsize='small')
         if axis.kind == 'log':
             ax.set_xscale('log')
         if not axis.numeric:
             _ticks(ax, axis, 'x')
-    axes[-1, 0].set_xlabel(escape_mathtext(axis.label()))
-    fig.suptitle(escape_mathtext(f'{Path(design.config).stem}: metrics against {axis.name}'))
+    axes[-1, 0].set_xlabel(escape_mathtext(one_based(axis.label())))
+    fig.suptitle(escape_mathtext(f'metrics against {one_based(axis.name)}'))
     path = outdir / f'sweep_{safe_name(axis.name)}.png'
     fig.savefig(path, dpi=_DPI)
     return path
@@ -189,8 +201,8 @@ def _plot_2d(design: SweepDesign, results: Sequence[SweepResult], metrics: list[
                        interpolation='nearest')
         _ticks(ax, a1, 'x')
         _ticks(ax, a0, 'y')
-        ax.set_xlabel(escape_mathtext(a1.label()))
-        ax.set_ylabel(escape_mathtext(a0.label()))
+        ax.set_xlabel(escape_mathtext(one_based(a1.label())))
+        ax.set_ylabel(escape_mathtext(one_based(a0.label())))
         cbar = fig.colorbar(im, ax=ax)
         cbar.set_label(escape_mathtext(metric_label(m)))
         if Z.size <= 120:
@@ -214,12 +226,12 @@ def _plot_2d(design: SweepDesign, results: Sequence[SweepResult], metrics: list[
                 Z = Z.T  # rows follow the x axis, columns the lines
             for j, text in enumerate(la.texts):
                 ax.plot(list(xa.values), Z[:, j], 'o-', ms=3,
-                        label=escape_mathtext(f'{la.name} = {text}'))
+                        label=escape_mathtext(f'{one_based(la.name)} = {text}'))
             ax.set_ylabel(escape_mathtext(metric_label(m)), fontsize='small')
             if xa.kind == 'log':
                 ax.set_xscale('log')
         axes[0, 0].legend(fontsize='small', loc='best')
-        axes[-1, 0].set_xlabel(escape_mathtext(xa.label()))
+        axes[-1, 0].set_xlabel(escape_mathtext(one_based(xa.label())))
         fig.suptitle(escape_mathtext(f'{Path(design.config).stem}: metrics against {xa.name}'))
         path = outdir / f'sweep_{safe_name(xa.name)}.png'
         fig.savefig(path, dpi=_DPI)
@@ -260,7 +272,7 @@ def _plot_scatter(design: SweepDesign, results: Sequence[SweepResult], metric: s
     for ax, a in zip(axes[0], axes_r, strict=True):
         x = np.array([float(design.values(r.index)[a.name]) for r in results])
         ax.plot(x, y, '.', ms=3, alpha=0.6)
-        ax.set_xlabel(escape_mathtext(a.label()))
+        ax.set_xlabel(escape_mathtext(one_based(a.label())))
         ax.set_ylabel(escape_mathtext(metric_label(metric)))
     fig.suptitle(escape_mathtext(f'{Path(design.config).stem}: {metric} against the drawn '
                                  'parameters'))
