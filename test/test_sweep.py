@@ -214,7 +214,8 @@ class _Terminal(io.StringIO):
         return True
 
 
-_BAR = r'  sweep \[(#*)\.*\] (\d)/2 samples +([0-9.]+) %  +[0-9.]+ s, ETA +[0-9.]+ s'
+_BAR = (r'  sweep \[(#*)\.*\] (\d)/2 samples +([0-9.]+) %  +[0-9.]+ s, ETA +[0-9.]+ s, +'
+        r'([0-9]+|nan|inf) sim s/s')
 
 
 @pytest.mark.parametrize('tty', [False, True])

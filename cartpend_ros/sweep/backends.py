@@ -15,6 +15,7 @@ a module-level function of an importable module (workers unpickle it by name).
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import math
 import os
@@ -160,15 +161,17 @@ def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: boo
     return int(rounded if rounded <= min(by_memory, MAX_CHUNK) else size)
 
 
-def _bar_text(done: int, total: int, elapsed: float) -> str:
-    """The sweep's progress line: a bar, the samples done, elapsed time and ETA."""
+def _bar_text(done: int, total: int, elapsed: float, sim_s: float = math.nan) -> str:
+    """The sweep's progress line: a bar, the samples done, elapsed time, ETA and the simulated
+    seconds per wall second so far (``sim_s``: simulated seconds of the whole sweep)."""
     frac = done / total
     eta = elapsed * (1.0 - frac) / frac if frac > 0.0 else math.nan
+    rate = sim_s * frac / elapsed if elapsed > 0.0 else math.nan
     width = 30
     filled = round(width * frac)
     bar = '#' * filled + '.' * (width - filled)
     return (f'  sweep [{bar}] {done}/{total} samples {100.0 * frac:5.1f} %  '
-            f'{elapsed:6.1f} s, ETA {eta:6.1f} s')
+            f'{elapsed:6.1f} s, ETA {eta:6.1f} s, {rate:8.0f} sim s/s')
 
 
 def _chunks(items: Sequence[tuple[int, Experiment]], size: int) -> Iterator[Chunk]:
@@ -214,7 +217,9 @@ def run_samples(items: Sequence[tuple[int, Experiment]], *, scheduler: Any = Non
         threads = int(numba.get_num_threads())
     size = size or chunk_size(exps, workers=workers, keep_tables=keep_tables, multiple=threads)
     chunks = list(_chunks(items, size))
-    bar = Progress(len(items), _bar_text, enabled=progress, end_line=True)
+    sim_s = sum(e.n_steps() * float(e.dt) for e in exps)
+    bar = Progress(len(items), functools.partial(_bar_text, sim_s=sim_s), enabled=progress,
+                   end_line=True)
     results: dict[int, SampleResult] = {}
 
     def take(batch: list[SampleResult]) -> None:

@@ -35,16 +35,22 @@ def metric_names(results: Sequence[SampleResult]) -> list[str]:
 
 def samples_csv(design: Design, results: Sequence[SampleResult]) -> str:
     """The text of samples.csv: index, the varied values, failed, every metric."""
-    metrics = metric_names(results)
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator='\n')
+    _write_samples(buf, design, results)
+    return buf.getvalue()
+
+
+def _write_samples(f: io.TextIOBase | Any, design: Design,
+                   results: Sequence[SampleResult]) -> None:
+    # row by row into f: the file is never held in memory whole (100,000 samples: 160 MB)
+    metrics = metric_names(results)
+    w = csv.writer(f, lineterminator='\n')
     w.writerow(['index', *(a.name for a in design.axes), 'failed', *metrics])
     for r in results:
         values = design.values(r.index)
         w.writerow([r.index, *(format_value(values[a.name]) for a in design.axes),
                     int(r.failed), *(format_value(float(r.metrics.get(m, math.nan)))
                                      for m in metrics)])
-    return buf.getvalue()
 
 
 def _versions() -> dict[str, str]:
@@ -142,7 +148,8 @@ def write_outputs(outdir: Path, design: Design, results: Sequence[SampleResult],
     sweep.json document."""
     from cartpend_ros.analysis.sweep_plots import write_figures
 
-    (outdir / 'samples.csv').write_text(samples_csv(design, results), encoding='utf-8')
+    with (outdir / 'samples.csv').open('w', encoding='utf-8', newline='') as f:
+        _write_samples(f, design, results)
     figs = write_figures(design, results, outdir / 'figures') if figures else []
     (outdir / 'summary.md').write_text(summary_md(design, results, facts, figs, checks, outdir),
                                        encoding='utf-8')
