@@ -139,6 +139,20 @@ CASES = [
     Case('design-negative-decay', ['design', 'good.yaml', '--decay', '-1.0'], '-1.0',
          {'good.yaml': GOOD}),
     Case('compare-one-run', ['compare', 'r1'], 'compare', {'r1/table.csv': 't\n0.0\n'}),
+    # -- sizes (issue 18; the bounded probes are in test_bad_input_files.py and _bags.py) -----
+    Case('duration-below-one-step', ['sim', 'good.yaml', '--duration', '1e-16', '--out', 'o'],
+         'duration', {'good.yaml': GOOD}),
+    Case('duration-1e308', ['sim', 'good.yaml', '--duration', '1e308', '--out', 'o'],
+         'CARTPEND_MAX_TABLE_BYTES', {'good.yaml': GOOD}),
+    Case('table-of-175-tib', ['sim', 'good.yaml', '--set', 'dt=1.0e-9', '--duration', '1000.0',
+                              '--out', 'o'], 'CARTPEND_MAX_TABLE_BYTES', {'good.yaml': GOOD}),
+    _yaml_case('yaml-nested-1000-deep', _shared('    e0: ' + '[' * 1000 + '1.0' + ']' * 1000
+                                                + '\n'), 'CARTPEND_MAX_YAML_DEPTH'),
+    Case('set-nested-1000-deep', ['sim', 'good.yaml', '--set', 'e0=' + '[' * 1000 + '1.0'
+                                  + ']' * 1000, '--out', 'o'], 'CARTPEND_MAX_YAML_DEPTH',
+         {'good.yaml': GOOD}),
+    Case('design-decay-1e308', ['design', 'good.yaml', '--decay', '1e308'], 'decay',
+         {'good.yaml': GOOD}),
     # -- bags ------------------------------------------------------------------------------------
     Case('bag-missing', ['analyze', 'nosuch_bag'], 'nosuch_bag'),
     Case('bag-corrupt', ['analyze', 'bag'], 'bag',

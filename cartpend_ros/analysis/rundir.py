@@ -45,7 +45,8 @@ def safe_name(name: str) -> str:
 
 
 def new_run_dir(out: str | Path | None, name: str, base: str | Path = 'runs') -> Path:
-    """Create a new, empty run directory and return it.
+    """Create a new, empty run directory and return it (not atomic: the caller fills it in
+    place; :func:`staged_run_dir` is the atomic form, used by sim, analyze and compare).
 
     Parameters
     ----------
