@@ -10,7 +10,8 @@ export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
 .PHONY: setup run sim test test-fast lint bench bench-sweep soak clean
 
-# Idempotent: (re)installs only when requirements.txt or setup.py changed. --use-pep517: an
+# Idempotent: (re)installs only when requirements.txt or setup.py changed; then compiles the
+# core into its cache (cartpend_ros.core.warmup), so the first run does not. --use-pep517: an
 # editable wheel puts the console scripts in .venv/bin (the legacy `setup.py develop` would
 # honour setup.cfg's ament script_dir and put them in .venv/lib/cartpend_ros).
 setup: $(STAMP)
@@ -18,6 +19,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --disable-pip-version-check -r requirements.txt
 	$(VPY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation --use-pep517 -e .
+	$(VPY) -m cartpend_ros.core.warmup
 	touch $(STAMP)
 
 # The main job: the paper experiment through the ROS 2 graph, then its run directory.

@@ -23,6 +23,36 @@ def _sources_digest() -> str:
     return h.hexdigest()[:16]
 
 
+def cache_dir() -> Path | None:
+    """The directory of the compiled core's cache (``NUMBA_CACHE_DIR``), None if there is no
+    writable place for one."""
+    given = os.environ.get('NUMBA_CACHE_DIR')
+    return Path(given) if given else _cache_dir()
+
+
+COMPILE_SECONDS = '40 s on an idle 2-core machine, minutes on a busy one'
+"""How long compiling the whole core takes here (bench_core's compile figure; 250 s measured
+with four other jobs on the two cores)."""
+
+
+def cache_is_warm(functions: tuple[str, ...] = ('ismc.controller_lanes',)) -> bool:
+    """Whether the cache holds the compiled ``functions`` (module.function) of this version
+    of the core sources; if not, the first call compiles (:data:`COMPILE_SECONDS`)."""
+    d = cache_dir()
+    if d is None or not d.is_dir():
+        return False
+    names = [p.name for p in d.rglob('*.nbi')]
+    return all(any(n.startswith(f + '-') for n in names) for f in functions)
+
+
+def compile_notice(functions: tuple[str, ...] = ('ismc.controller_lanes',)) -> str:
+    """The line to print before the first use of a cold cache, '' when the cache is warm."""
+    if cache_is_warm(functions):
+        return ''
+    return (f'compiling the core (the first start after an install or an edit of it, about '
+            f'{COMPILE_SECONDS}; cached afterwards; `make setup` does it ahead) ...')
+
+
 def _cache_dir() -> Path | None:
     name = f'numba-{_sources_digest()}'
     user = Path(os.environ.get('XDG_CACHE_HOME') or Path.home() / '.cache') / 'cartpend_ros'
