@@ -156,6 +156,20 @@ def shm_of(pid: int) -> set[Path]:
     return shm_files_held_by({pid})
 
 
+def shm_in_use(f: Path) -> bool:
+    """Whether a live process holds the lock that guards Fast DDS file ``f``."""
+    from cartpend_ros.graph.shm import lock_holders
+
+    name = f.name
+    if name.startswith('sem.') and name.endswith('_mutex'):
+        name = name[4:-6]
+    lock = f if name.endswith(('_el', '_sl')) else f.with_name(name + '_el')
+    try:
+        return bool(lock_holders().get(os.stat(lock).st_ino))
+    except OSError:
+        return False
+
+
 def finish(proc: subprocess.Popen[str], timeout: float = 40.0) -> tuple[int, str, float]:
     t0 = time.monotonic()
     try:
@@ -193,7 +207,9 @@ def test_sigkill_node_stops_the_run(tmp_path: Path, node: str) -> None:
     # the recorder closes the bag unless it was the one killed (then: salvage to the last chunk)
     assert (rundir / 'bag' / 'metadata.yaml').exists() == (node != 'recorder')
     assert held, f'{node} held no Fast DDS shared-memory file (is SHM transport off?)'
-    left = sorted(str(f) for f in held if f.exists())
+    # left behind: still there and locked by nobody (a port file that a process of another run
+    # holds as well is that run's, test_faults_isolation runs one beside)
+    left = sorted(str(f) for f in held if f.exists() and not shm_in_use(f))
     assert not left, f'shared-memory files of the killed {node} left behind: {left}'
 
 

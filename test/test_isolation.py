@@ -72,22 +72,38 @@ def test_a_lease_held_by_another_process_is_not_reused(tmp_path: Path) -> None:
     lease.close()
 
 
-def test_graph_environment_is_local_and_per_run() -> None:
-    env = graph_environment(42, base={'PATH': '/usr/bin'})
+def test_graph_environment_is_local_and_per_run(tmp_path: Path) -> None:
+    from cartpend_ros.graph.dds import PROFILE_ENV, write_profile
+
+    profile = write_profile(tmp_path)
+    env = graph_environment(42, base={'PATH': '/usr/bin'}, profile=profile)
     assert env['ROS_DOMAIN_ID'] == '42'
-    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
-    # the user's own choice is kept
-    env = graph_environment(42, base={'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'})
-    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    # the profile confines the transports; rmw's LOCALHOST range would add built-in ones back
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
+    assert all(env[v] == str(profile) for v in PROFILE_ENV)
+    for user in ('LOCALHOST', 'SUBNET'):
+        env = graph_environment(42, base={'ROS_AUTOMATIC_DISCOVERY_RANGE': user,
+                                          'ROS_LOCALHOST_ONLY': '1'}, profile=profile)
+        assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
+        assert 'ROS_LOCALHOST_ONLY' not in env
+    text = profile.read_text()
+    assert '<useBuiltinTransports>false</useBuiltinTransports>' in text
+    assert 'Multicast' not in text
+    import xml.etree.ElementTree as ET
+
+    addresses = {e.text for e in ET.fromstring(text).iter() if e.tag.endswith('address')}
+    assert addresses == {'127.0.0.1'}
 
 
 # -- two graphs at once --------------------------------------------------------------------------
 def _decoded(bag: Path) -> dict[str, list[str]]:
-    """topic -> the repr of every decoded message (NaN-safe comparison)."""
+    """topic -> the repr of every decoded message (NaN-safe comparison), but /plant/status."""
     from test_faults import decode, read_messages
 
     out = {}
     for topic, msgs in read_messages(bag).items():
+        if topic == '/plant/status':  # carries the run's identity
+            continue
         out[topic] = [f'{t} {decode(d, topic)!r}' for t, d in msgs]
     return out
 

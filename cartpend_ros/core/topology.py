@@ -206,8 +206,8 @@ ISMC_STATE = Topic(
 PLANT_STATUS = Topic(
     '/plant/status', JOINT_STATE, STATUS_QOS, ('plant',), ('recorder', 'cartpend_supervisor'),
     'status', 'every 1000 steps in lockstep, every step in realtime (latency in s)',
-    Layout(('step', 'n_steps', 'done', 'late', 'missing', 'safe_action', 'latency', 'error'),
-           8, labelled=True))
+    Layout(('step', 'n_steps', 'done', 'late', 'missing', 'safe_action', 'latency', 'error',
+            'run'), 9, labelled=True))
 EXPERIMENT = Topic('/experiment', STRING, None, ('recorder',), (), 'bag',
                    'the resolved experiment (YAML), the bag\'s first message')
 READY = Topic('/graph/ready', STRING, LATCHED_QOS, _GRAPH_NODES, ('plant',), 'control',

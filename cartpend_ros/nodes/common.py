@@ -12,7 +12,14 @@ Runtime parameters that are not part of the experiment: ``graph.attacker`` (bool
 false when the controller publishes ``/effort`` itself) and ``graph.recorder`` (bool, default
 true), ``graph.name`` (the experiment's name, for the bag's metadata), ``graph.supervised``
 (bool, default false; true when the graph script follows ``/plant/status``, which the plant
-then waits for as well).
+then waits for as well), ``graph.run_id`` (int, default 0: none; the run's identity, stamped
+into ``/plant/status`` and ``/graph/ready``: a node acts only on control messages of its own run)
+and ``graph.supervisor_pid`` (int, default 0: none; the node ends when that process, its
+parent, is gone: ``PR_SET_PDEATHSIG`` at start and a check of the parent on a timer).
+
+The supervisor gives its runtime parameters in a parameters file of their own whose first line
+is :data:`RUNTIME_HEADER` (paths and names reach rcl quoted, never as ``-p name:=value``); such
+a file is not an experiment and is not validated as one.
 """
 
 from __future__ import annotations
@@ -29,8 +36,10 @@ from typing import Any
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions, install_signal_handlers
 from rclpy.task import Future
 from std_msgs.msg import String
 
@@ -39,8 +48,23 @@ from cartpend_ros.core.errors import CartpendError, InputError
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.topology import Graph, Qos, Topic
 
+RCLError = rclpy_implementation.RCLError
+
+SUPERVISOR_PID = 'graph.supervisor_pid'
+RUN_ID = 'graph.run_id'
 RUNTIME_PARAMETERS = ('use_sim_time', 'graph.attacker', 'graph.recorder', 'graph.name',
-                      'graph.supervised')
+                      'graph.supervised', RUN_ID, SUPERVISOR_PID)
+RUNTIME_HEADER = '# cartpend_ros: runtime parameters of a graph run (not an experiment)'
+PARENT_CHECK_S = 0.5  # how often a supervised node checks that its supervisor still lives
+# Lockstep flow control: wall s without /recorder/progress while the plant is held back.
+RECORDER_SILENT_MIN_S = 30.0
+
+
+def longest_plant_silence_s(exp: Experiment) -> float:
+    """The longest a working plant stays without publishing /plant/status: waiting for a
+    lagging recorder (lockstep), or for /effort until its watchdog reports."""
+    effort_timeout = exp.plant.effort_timeout
+    return max(RECORDER_SILENT_MIN_S, 5.0 * effort_timeout) + effort_timeout
 
 
 @cache
@@ -77,6 +101,48 @@ def params_files(argv: Sequence[str]) -> list[str]:
         if a == '--params-file' and i + 1 < len(argv):
             out.append(argv[i + 1])
     return out
+
+
+def is_runtime_file(path: str) -> bool:
+    """Whether ``path`` is a supervisor's runtime parameters file (:data:`RUNTIME_HEADER`)."""
+    try:
+        with open(path, encoding='utf-8', errors='replace') as f:
+            return f.readline().rstrip('\n') == RUNTIME_HEADER
+    except OSError:
+        return False
+
+
+def experiment_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths that are experiments (not runtime parameters)."""
+    return [p for p in params_files(argv) if not is_runtime_file(p)]
+
+
+def supervisor_pid(argv: Sequence[str]) -> int:
+    """``graph.supervisor_pid`` from the command line (``-p graph.supervisor_pid:=N``), 0 if
+    absent: read before ``rclpy.init``, to die with the supervisor from the start."""
+    prefix = f'{SUPERVISOR_PID}:='
+    for a in argv:
+        if a.startswith(prefix):
+            with contextlib.suppress(ValueError):
+                return int(a[len(prefix):])
+    return 0
+
+
+def die_with_parent(pid: int) -> bool:
+    """Have the kernel send SIGTERM to this process when its parent dies (Linux
+    ``PR_SET_PDEATHSIG``); whether the parent is still ``pid`` (it may have died before)."""
+    import ctypes
+    import signal
+
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # 1: PR_SET_PDEATHSIG
+    return os.getppid() == pid
+
+
+def ready_token(name: str, run_id: int) -> str:
+    """What node ``name`` announces on /graph/ready: its name, and its run's identity."""
+    return f'{name} {run_id}' if run_id else name
 
 
 def _parameter_value(v: Any) -> Any:
@@ -168,6 +234,8 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         self.with_attacker = bool(self._runtime('graph.attacker', True))
         self.with_recorder = bool(self._runtime('graph.recorder', True))
         self.supervised = bool(self._runtime('graph.supervised', False))
+        self.run_id = int(self._runtime(RUN_ID, 0))
+        self.supervisor_pid = int(self._runtime(SUPERVISOR_PID, 0))
         self.graph = Graph.of(attacker=self.with_attacker, recorder=self.with_recorder,
                               supervised=self.supervised)
         self.exp, self.file_experiment = self._load_experiment(node_name, argv)
@@ -179,6 +247,16 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         self._ready_sent = False
         self._waiting_logged = 0
         self._sched_logged = False
+        if self.supervisor_pid:
+            from rclpy.clock import Clock, ClockType
+
+            self._parent_timer = self.create_timer(PARENT_CHECK_S, self._check_parent,
+                                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _check_parent(self) -> None:
+        """End the node (exit 1) once its supervisor is gone (it was re-parented)."""
+        if os.getppid() != self.supervisor_pid and self.exit_code is None:
+            self.finish(1, f'the supervisor (PID {self.supervisor_pid}) is gone; stopping')
 
     # -- endpoints --------------------------------------------------------------------------
     def publisher(self, topic: Topic) -> Any:
@@ -230,7 +308,7 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         from cartpend_ros.experiment import experiment_from_node_parameters, load_experiment
 
         whole = None
-        for path in params_files(argv):
+        for path in experiment_files(argv):
             whole = load_experiment(path)  # validates the whole file, every node's section
         names = self.list_parameters([], 0).names
         values = {n: _parameter_value(self.get_parameter(n).value) for n in names
@@ -264,7 +342,14 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         return [f'{what} {f()}/{n}' for what, f, n in self._ready_checks if f() < n]
 
     def _check_ready(self) -> None:
-        missing = self.missing_endpoints()
+        if not self.context.ok():  # shut down (SIGINT) while waiting: the counts are gone
+            return
+        try:
+            missing = self.missing_endpoints()
+        except RCLError:
+            if self.context.ok():
+                raise
+            return
         if missing:
             self._waiting_logged += 1
             if self._waiting_logged % 250 == 0:  # every 5 s
@@ -272,7 +357,7 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
             return
         if not self._ready_sent:
             self._ready_sent = True
-            self._ready_pub.publish(String(data=self.get_name()))
+            self._ready_pub.publish(String(data=ready_token(self.get_name(), self.run_id)))
         if self.peers_ready():
             self._ready_timer.cancel()
             self.on_ready()
@@ -321,7 +406,8 @@ def _init_quietly(argv: Sequence[str]) -> None:
         saved = os.dup(2)
         os.dup2(held.fileno(), 2)
         try:
-            rclpy.init(args=list(argv))
+            # rclpy's signal handlers once the node is built (see _Interruptible)
+            rclpy.init(args=list(argv), signal_handler_options=SignalHandlerOptions.NO)
         finally:
             os.dup2(saved, 2)
             os.close(saved)
@@ -330,44 +416,88 @@ def _init_quietly(argv: Sequence[str]) -> None:
             os.write(2, text)
 
 
+class _Interruptible:
+    """SIGINT and SIGTERM raise KeyboardInterrupt while the node is built (rclpy's handlers,
+    installed after, would only shut the context down and let a first-start compilation of the
+    core run on for seconds); an interruption is remembered, and what it breaks (numba's
+    half-done compilation) is not reported."""
+
+    SIGNALS = ('SIGINT', 'SIGTERM')
+
+    def __init__(self) -> None:
+        import signal
+
+        self.signum = 0
+        self.old = {getattr(signal, s): signal.getsignal(getattr(signal, s)) for s in self.SIGNALS}
+
+    def __enter__(self) -> _Interruptible:
+        import signal
+
+        for s in self.old:
+            signal.signal(s, self._on_signal)
+        return self
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        if not self.signum:
+            self.signum = signum
+            sys.unraisablehook = lambda _: None  # "Exception ignored in ctypes callback"
+        raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        for s, h in self.old.items():
+            signal.signal(s, h)
+        install_signal_handlers(SignalHandlerOptions.ALL)
+
+
 def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] | None = None
              ) -> int:
     """The Jazzy node main: init, build, spin until done, destroy, try_shutdown.
 
     Bad configuration exits 2 with one ``error:`` line; a node that fails (non-finite values,
-    a silent peer) exits 1; Ctrl-C and external shutdown exit 0 after a clean teardown.
+    a silent peer, its supervisor gone) exits 1; Ctrl-C and external shutdown exit 0 after a
+    clean teardown, also while the node is being built or waits for its peers.
     """
     from rclpy.experimental import EventsExecutor
 
     argv = list(sys.argv if args is None else args)
+    parent = supervisor_pid(argv)
+    if parent and not die_with_parent(parent):
+        print(f'error: the supervisor (PID {parent}) is gone; not starting', file=sys.stderr)
+        return 1
     # The project's loader first: rcl's own parser would end a bad file with a traceback.
     try:
         from cartpend_ros.experiment import load_experiment
 
-        for path in params_files(argv):
+        for path in experiment_files(argv):
             load_experiment(path)
     except InputError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-
     try:
         _init_quietly(argv)
-    except _rclpy.RCLError as exc:  # malformed --ros-args (a rule, a -p value rcl cannot parse)
+    except RCLError as exc:  # malformed --ros-args (a rule, a -p value rcl cannot parse)
         print(f"error: bad ROS arguments {' '.join(argv[1:])!r}: {_rcl_reason(exc)}",
               file=sys.stderr)
         return 2
     node: GraphNode | None = None
     code = 0
+    building = _Interruptible()
     try:
         try:
-            node = factory(argv)
+            with building:
+                node = factory(argv)
         except InputError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 2
         except CartpendError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 1
+        except Exception:
+            if building.signum:  # interrupted: whatever the interruption broke
+                return 0
+            raise
         executor = EventsExecutor()
         executor.add_node(node)
         node.tune_process()
@@ -381,12 +511,18 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
         code = 0
         if node is not None and node.exit_code:
             code = node.exit_code
-    except _rclpy.RCLError as exc:
-        # A publish that failed: with keep-all reliable QoS, Fast DDS gives up after its
-        # max_blocking_time when a subscriber (the recorder) is max_samples (5000) behind.
-        print(f"error: {node.get_name() if node else 'node'}: {' '.join(str(exc).split())} "
-              '(a subscriber, probably the recorder, fell too far behind)', file=sys.stderr)
-        code = 1
+    except RCLError as exc:
+        if not rclpy.ok():  # shut down (a signal) in the middle of a call: a clean stop
+            code = node.exit_code or 0 if node is not None else 0
+        else:
+            # A publish that failed: with keep-all reliable QoS, Fast DDS gives up after its
+            # max_blocking_time when a subscriber (the recorder) is max_samples (5000) behind.
+            text = ' '.join(str(exc).split())
+            hint = (' (a subscriber, probably the recorder, fell too far behind)'
+                    if 'publish' in text else '')
+            print(f"error: {node.get_name() if node else 'node'}: {text}{hint}",
+                  file=sys.stderr)
+            code = 1
     finally:
         if node is not None:
             node.close()

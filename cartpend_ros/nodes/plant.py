@@ -3,7 +3,9 @@
 Lockstep (default): publishes ``/joint_states`` and ``/clock`` for step k, waits for ``/effort``
 stamped t_k, integrates one period (RK4, zero-order hold) and publishes step k+1; after step
 n-1 it announces ``done`` on ``/plant/status``. A watchdog timer (steady clock) ends the run
-with exit 1 when ``/effort`` stays silent for ``plant.effort_timeout`` seconds.
+with exit 1 when ``/effort`` stays silent for ``plant.effort_timeout`` seconds. Besides every
+``PROGRESS_EVERY`` steps, the status goes out at least every ``HEARTBEAT_S`` while the plant
+advances, so the supervisor can tell a slow plant from a hung one.
 
 Realtime: a steady-clock timer at 1/dt integrates with the latest effort held; the latency from
 publishing ``/joint_states`` k to receiving ``/effort`` k, and every late or missing command,
@@ -23,16 +25,22 @@ from std_msgs.msg import Int64, String
 
 from cartpend_ros.core import topology
 from cartpend_ros.core.runtime import PlantSim
-from cartpend_ros.nodes.common import CpuLatencyRequest, GraphNode, run_node
+from cartpend_ros.nodes.common import (
+    RECORDER_SILENT_MIN_S,
+    CpuLatencyRequest,
+    GraphNode,
+    ready_token,
+    run_node,
+)
 from cartpend_ros.nodes.messages import clock_bytes, codec, decode_joint_state
 
 PROGRESS_EVERY = 1000  # steps between progress reports on /plant/status (lockstep)
+HEARTBEAT_S = 1.0  # lockstep: wall s after which a step that advanced gets a status anyway
 # Lockstep flow control: the plant holds step k back while the recorder has recorded fewer than
 # k - RECORDER_LAG_MAX steps, so a slow recorder slows the loop instead of overflowing the
 # publishers' keep-all histories (Fast DDS gives up on a publish once a reliable reader is
 # max_samples = 5000 messages behind).
 RECORDER_LAG_MAX = 1000
-RECORDER_SILENT_MIN_S = 30.0  # wall s without /recorder/progress while held back
 
 
 class PlantNode(GraphNode):
@@ -55,13 +63,15 @@ class PlantNode(GraphNode):
         self.clock_pub = self.publisher(topology.CLOCK_TOPIC)
         self.status_pub = self.publisher(topology.PLANT_STATUS)
         self.effort_sub = self.subscription(topology.EFFORT, self.on_effort)
-        self.peers = self.graph.peers()
+        self.peers = {ready_token(p, self.run_id) for p in self.graph.peers()}
         self.heard: set[str] = set()
         self.ready_sub = self.subscription(topology.READY, self.on_peer_ready, raw=False)
         self.steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.started = False
         self.cpu_latency: CpuLatencyRequest | None = None
         self.last_publish = time.monotonic()
+        self.status_k = -1  # the step of the last status (a step gets at most one)
+        self.status_at = time.monotonic()
         # realtime bookkeeping
         self.late = 0
         self.missing = 0
@@ -118,7 +128,7 @@ class PlantNode(GraphNode):
         self.last_publish = self.pub_time
         self.js_pub.publish(js)
         self.clock_pub.publish(clock_bytes(t_ns))
-        if not self.realtime and self.k % PROGRESS_EVERY == 0:
+        if not self.realtime and self.k % PROGRESS_EVERY == 0 and self.status_k != self.k:
             self.publish_status()
 
     def integrate(self, tau: float) -> None:
@@ -170,6 +180,8 @@ class PlantNode(GraphNode):
         if self.k >= self.n_steps or self.exit_code is not None:
             return
         now = time.monotonic()
+        if self.k != self.status_k and now - self.status_at >= HEARTBEAT_S:
+            self.publish_status()
         if self.held_back:
             silent = now - max(self.last_progress, self.last_publish)
             # a recorder draining a backlog on a loaded machine gets more slack than /effort
@@ -237,15 +249,17 @@ class PlantNode(GraphNode):
     # -- status ---------------------------------------------------------------------------
     def publish_status(self, *, done: bool = False, error: bool = False,
                        step: int | None = None, latency: float | None = None) -> None:
-        """[step, n_steps, done, late, missing, safe_action, latency (s), error], of the
+        """[step, n_steps, done, late, missing, safe_action, latency (s), error, run], of the
         current step or of ``step`` (realtime: with that step's ``latency``)."""
         cur = self.k if step is None else step
         k = min(cur, max(self.n_steps - 1, 0)) if not done else self.n_steps
         lat = self.latency if latency is None else latency
         status = {'step': float(cur), 'n_steps': float(self.n_steps), 'done': float(done),
                   'late': float(self.late), 'missing': float(self.missing),
-                  'safe_action': float(self.safe), 'latency': lat, 'error': float(error)}
+                  'safe_action': float(self.safe), 'latency': lat, 'error': float(error),
+                  'run': float(self.run_id)}
         values = [status[label] for label in self.status_labels]
+        self.status_k, self.status_at = cur, time.monotonic()
         self.status_pub.publish(self.status_layout.encode(k * self.dt_ns, values))
 
 

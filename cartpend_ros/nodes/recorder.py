@@ -15,6 +15,9 @@ times the CPU per message of a batch drain here; in realtime mode the recorder r
 loop's SCHED_FIFO threads and must keep up with what they leave it (docs/faults.md, "Stopping,
 signals, and data in flight", has the measurements).
 
+Only the statuses of its own run (``graph.run_id``, the ``run`` label) are recorded and
+obeyed: a ``done`` of another run (an orphan's latched status, a forged one) is dropped.
+
 When the plant announces ``done``, the recorder waits until every per-step topic holds one
 message per step (or a grace period passes), closes the bag, reports the check and exits.
 """
@@ -107,6 +110,8 @@ class RecorderNode(GraphNode):
         self.status_layout = codec(topology.PLANT_STATUS)
         assert topology.PLANT_STATUS.layout is not None
         self.done_index = topology.PLANT_STATUS.layout.index('done')
+        self.run_index = topology.PLANT_STATUS.layout.index('run')
+        self.foreign = 0  # statuses of another run, dropped
         # The data subscriptions live on a node that is never spun (see the module docstring);
         # global --ros-args (remappings) apply to it as to the recorder.
         self.sink = Node('recorder_sink', context=self.context)
@@ -136,10 +141,15 @@ class RecorderNode(GraphNode):
             n = 0
             while (got := handle.take_message(msg_type, True)) is not None:
                 data = got[0]
+                if topic == status:
+                    values = decode_joint_state(self.status_layout, data)[1]
+                    if self.run_id and values[self.run_index] != float(self.run_id):
+                        self.foreign += 1
+                        continue
+                    if self.done_at is None and values[self.done_index] != 0.0:
+                        self.done_at = time.monotonic()
                 batch.append((raw_stamp_ns(data), i, conn, data))
                 n += 1
-                if topic == status and self.done_at is None and self._status_done(data):
-                    self.done_at = time.monotonic()
             counts[topic] += n
         if not batch:
             return
@@ -160,9 +170,6 @@ class RecorderNode(GraphNode):
         """Every per-step topic holds one message per step."""
         return all(self.counts[t] >= self.n_steps for t in self.per_step)
 
-    def _status_done(self, data: bytes) -> bool:
-        return bool(decode_joint_state(self.status_layout, data)[1][self.done_index] != 0.0)
-
     def on_timer(self) -> None:
         # drain() publishes the progress after every batch (the minimum over all per-step
         # topics, so a plant held back still sees the other topics catching up).
@@ -176,6 +183,9 @@ class RecorderNode(GraphNode):
             self._drained, self.done_at = total, now
         if self.complete() or now - self.done_at > GRACE_S:
             self.close()
+            if self.foreign:
+                self.get_logger().warning(f'{self.foreign} status message(s) of another run '
+                                          'dropped')
             bad = {t: self.counts[t] for t in self.per_step if self.counts[t] != self.n_steps}
             if bad:
                 self.finish(1, f'bag {self.path} incomplete: expected {self.n_steps} messages '

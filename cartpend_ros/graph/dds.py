@@ -1,0 +1,121 @@
+"""The DDS side of a run's environment: its own domain, reachable only from this machine.
+
+Without DDS security (not compiled into this Fast DDS) the graph is confined by its transports.
+Every participant of a run (the nodes and the supervisor's listener) loads the profile below as
+its default: no built-in transports, a UDPv4 transport limited to the loopback interface, shared
+memory, discovery by unicast to 127.0.0.1 only (no multicast locator), so no socket of the run is
+bound to another address. ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is ``SYSTEM_DEFAULT`` under it: rmw's
+``LOCALHOST`` range adds Fast DDS's built-in transports back (measured with Fast DDS 2.14: a
+socket on 0.0.0.0 and one on the external interface per participant).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator, Mapping
+from functools import cache
+from pathlib import Path
+
+PROFILE_NAME = 'fastdds_localhost.xml'
+PROFILE_ENV = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+MAX_PARTICIPANTS = 32  # initial peers: participant IDs 0..31 on 127.0.0.1 (a run uses 5)
+
+PROFILE_XML = f'''<?xml version="1.0" encoding="UTF-8"?>
+<!-- cartpend_ros: a run's participants reach each other on this machine only. -->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>cartpend_udp_loopback</transport_id>
+        <type>UDPv4</type>
+        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+        <maxInitialPeersRange>{MAX_PARTICIPANTS}</maxInitialPeersRange>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>cartpend_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="cartpend_localhost" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+        </builtin>
+        <defaultUnicastLocatorList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </defaultUnicastLocatorList>
+        <userTransports>
+          <transport_id>cartpend_udp_loopback</transport_id>
+          <transport_id>cartpend_shm</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+'''
+
+
+def write_profile(directory: Path) -> Path:
+    """Write the profile into ``directory`` (a run's ``logs/``); its path."""
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / PROFILE_NAME
+    path.write_text(PROFILE_XML)
+    return path
+
+
+@cache
+def default_profile() -> Path:
+    """The profile in a private temporary directory of this process (callers without a run
+    directory); removed when the process exits."""
+    import atexit
+    import shutil
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix='cartpend_ros-dds-'))
+    atexit.register(shutil.rmtree, tmp, True)
+    return write_profile(tmp)
+
+
+def dds_variables(domain_id: int, profile: Path) -> dict[str, str]:
+    """The variables that put a participant into the run's domain, confined to this machine."""
+    out = {'ROS_DOMAIN_ID': str(domain_id), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
+           'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
+    out.update(dict.fromkeys(PROFILE_ENV, str(profile)))
+    return out
+
+
+def graph_environment(domain_id: int, base: Mapping[str, str] | None = None,
+                      profile: Path | None = None) -> dict[str, str]:
+    """The environment of every node of a run: its own domain, the localhost-only Fast DDS
+    profile (``profile``, default :func:`default_profile`), unbuffered logs."""
+    env = dict(os.environ if base is None else base)
+    env.pop('ROS_LOCALHOST_ONLY', None)  # deprecated; rmw would add its own transports back
+    env.pop('ROS_STATIC_PEERS', None)
+    env.update(dds_variables(domain_id, default_profile() if profile is None else profile))
+    env['PYTHONUNBUFFERED'] = '1'
+    env['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'  # a node's last words reach its log
+    env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+    return env
+
+
+@contextlib.contextmanager
+def process_environment(variables: Mapping[str, str]) -> Iterator[None]:
+    """``variables`` set in this process's environment for the block (the supervisor's own
+    participant reads them when it is created), the previous values restored after."""
+    saved = {k: os.environ.get(k) for k in variables}
+    os.environ.update(variables)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
