@@ -28,8 +28,12 @@ limit = int(os.environ.pop('PROBE_MEMORY'))
 if limit:
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 out = os.environ.pop('PROBE_RSS')
-atexit.register(lambda: open(out, 'w').write(
-    str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)))
+def _peak():  # VmHWM: this program's peak RSS (ru_maxrss would include the parent's at fork)
+    with open('/proc/self/status') as f:
+        kb = next(line.split()[1] for line in f if line.startswith('VmHWM:'))
+    with open(out, 'w') as f:
+        f.write(kb)
+atexit.register(_peak)
 sys.argv = ['cartpend', *sys.argv[1:]]
 runpy.run_module('cartpend_ros.cli', run_name='__main__', alter_sys=True)
 '''
