@@ -39,7 +39,7 @@ from std_msgs.msg import Int64
 
 from cartpend_ros.core import topology
 from cartpend_ros.core.errors import InputError
-from cartpend_ros.nodes.common import GraphNode, message_class, run_node
+from cartpend_ros.nodes.common import GraphNode, RCLError, message_class, run_node
 from cartpend_ros.nodes.messages import codec, decode_joint_state, raw_stamp_ns
 from cartpend_ros.thirdparty import ChunkedMcapWriter
 
@@ -164,7 +164,11 @@ class RecorderNode(GraphNode):
         done = min((self.counts[t] for t in self.per_step), default=0)
         if done != self.progress_msg.data:
             self.progress_msg.data = done
-            self.progress_pub.publish(self.progress_msg)
+            try:
+                self.progress_pub.publish(self.progress_msg)
+            except RCLError:
+                if self.context.ok():
+                    raise  # after a shutdown (SIGTERM) nobody waits for the progress
 
     def complete(self) -> bool:
         """Every per-step topic holds one message per step."""
@@ -195,10 +199,13 @@ class RecorderNode(GraphNode):
                             f'({self.n_steps} steps)')
 
     def close(self) -> None:
+        """Write what is still queued and close the bag (also after a shutdown: SIGTERM)."""
         if not self.closed:
-            self.drain()
-            self.closed = True
-            self.writer.close()
+            try:
+                self.drain()
+            finally:
+                self.closed = True
+                self.writer.close()
 
     def destroy_node(self) -> None:
         self.sink.destroy_node()

@@ -1,0 +1,181 @@
+"""Isolation through real processes (issue 18): loopback only, and a run identity.
+
+- no process of a run (supervisor and nodes) has a socket bound to a non-loopback address;
+- a status of another run in the same domain (done, error: an orphan's latched one, or a
+  forged one) neither ends the run nor reaches its bag;
+- a node killed while another graph runs on the machine leaves no shared-memory file that
+  nobody holds (a port file another run's process holds is that run's, and stays).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from test_faults import (
+    PAPER,
+    ROOT,
+    assert_no_leftovers,
+    check_readable,
+    decode,
+    env,
+    finish,
+    run_pids,
+    shm_in_use,
+    shm_of,
+    start_run,
+    wait_for,
+    wait_running,
+)
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+# -- sockets ---------------------------------------------------------------------------------
+def _socket_inodes(pid: int) -> set[int]:
+    out = set()
+    for fd in os.listdir(f'/proc/{pid}/fd'):
+        try:
+            target = os.readlink(f'/proc/{pid}/fd/{fd}')
+        except OSError:
+            continue
+        if target.startswith('socket:['):
+            out.add(int(target[8:-1]))
+    return out
+
+
+def _address(hex_addr: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address:
+    raw = bytes.fromhex(hex_addr)
+    if len(raw) == 4:
+        return ipaddress.IPv4Address(raw[::-1])
+    # /proc/net/*6: four 32-bit words, each in host (little-endian) order
+    return ipaddress.IPv6Address(b''.join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
+
+
+def bound_addresses(pid: int) -> list[tuple[str, str, int]]:
+    """(protocol, local address, port) of every inet socket process ``pid`` holds."""
+    mine = _socket_inodes(pid)
+    out = []
+    for proto in ('udp', 'udp6', 'tcp', 'tcp6'):
+        try:
+            lines = Path(f'/proc/{pid}/net/{proto}').read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if int(f[9]) in mine:
+                host, port = f[1].split(':')
+                out.append((proto, str(_address(host)), int(port, 16)))
+    return out
+
+
+def test_a_run_listens_on_loopback_only(tmp_path: Path) -> None:
+    rundir = tmp_path / 'run'
+    proc = start_run(rundir, duration=30.0)
+    try:
+        wait_running(rundir)
+        pids = {'supervisor': proc.pid, **run_pids(rundir)}
+        assert len(pids) == 5
+        sockets = {name: bound_addresses(pid) for name, pid in pids.items()}
+    finally:
+        proc.send_signal(signal.SIGINT)
+        finish(proc)
+    assert all(sockets.values()), f'a process of the run holds no socket: {sockets}'
+    outside = {name: [s for s in socks if not ipaddress.ip_address(s[1]).is_loopback]
+               for name, socks in sockets.items()}
+    assert not any(outside.values()), f'sockets bound beyond loopback: {outside}'
+    assert_no_leftovers(rundir)
+
+
+# -- another run's status ----------------------------------------------------------------------
+_FORGER = '''
+import sys, time
+import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from sensor_msgs.msg import JointState
+from cartpend_ros.core import topology
+rclpy.init()
+node = rclpy.create_node('forger')
+qos = QoSProfile(depth=16, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+pub = node.create_publisher(JointState, topology.PLANT_STATUS.name, qos)
+labels = list(topology.PLANT_STATUS.layout.names)
+values = {'step': 500.0, 'n_steps': 500.0, 'done': 1.0, 'error': 1.0, 'run': 12345.0}
+msg = JointState(name=labels, position=[values.get(n, 0.0) for n in labels])
+pub.publish(msg)  # latched, as an orphan's done
+while pub.get_subscription_count() < 2:
+    rclpy.spin_once(node, timeout_sec=0.05)
+print('matched', flush=True)
+while True:
+    pub.publish(msg)
+    rclpy.spin_once(node, timeout_sec=0.1)
+'''
+
+
+def test_another_runs_status_is_ignored(tmp_path: Path) -> None:
+    """The run's domain is made predictable (every other ID held in a private lock directory);
+    a process on it publishes a latched status with done = 1 and error = 1 under another run
+    identity while the run runs."""
+    from cartpend_ros.graph import allocate_domain, graph_environment
+
+    locks = tmp_path / 'locks'
+    locks.mkdir()
+    held = [allocate_domain(locks, d, d) for d in range(1, 102) if d != 77]
+    # and 77 must be free machine-wide: no other run on it
+    shared = allocate_domain(first=77, last=77)  # held: no other run takes 77 meanwhile
+    held.append(shared)
+    forger = subprocess.Popen([sys.executable, '-c', _FORGER], cwd=ROOT, text=True,
+                              env=graph_environment(77), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, start_new_session=True)
+    rundir = tmp_path / 'run'
+    try:
+        run_env = {**env(), 'CARTPEND_LOCK_DIR': str(locks)}
+        cmd = [sys.executable, '-m', 'cartpend_ros.cli', 'run', str(PAPER), '--duration', '3',
+               '--out', str(rundir)]
+        proc = subprocess.Popen(cmd, env=run_env, cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+        code, err, _ = finish(proc, timeout=120.0)
+        assert forger.poll() is None, forger.communicate()[1]
+    finally:
+        os.killpg(forger.pid, signal.SIGKILL)
+        out, ferr = forger.communicate()
+        for le in held:
+            le.close()
+    assert 'matched' in out, f'the forger never met the run: {ferr}'
+    assert code == 0, err
+    assert_no_leftovers(rundir)
+    msgs = check_readable(rundir / 'bag')
+    assert len(msgs['/joint_states']) == 3000
+    runs = {decode(d, '/plant/status').position[-1] for _, d in msgs['/plant/status']}
+    assert 12345.0 not in runs and len(runs) == 1, runs
+    assert 'status message(s) of another run dropped' in \
+        (rundir / 'logs' / 'recorder.log').read_text()
+
+
+# -- shared memory while another graph runs ---------------------------------------------------
+def test_sigkill_node_while_another_graph_runs(tmp_path: Path) -> None:
+    other = start_run(tmp_path / 'other', duration=60.0)
+    try:
+        wait_running(tmp_path / 'other', min_bytes=1)
+        rundir = tmp_path / 'run'
+        proc = start_run(rundir)
+        wait_running(rundir)
+        pid = run_pids(rundir)['fdi_attacker']
+        files = shm_of(pid)
+        os.killpg(os.getpgid(pid), signal.SIGKILL)
+        code, err, _ = finish(proc)
+        assert code == 1, err
+        assert "error: node 'fdi_attacker' was killed by SIGKILL" in err
+        assert_no_leftovers(rundir)
+        assert files
+        # left behind = still there and nobody's: a port file the other run holds is its own
+        left = sorted(str(f) for f in files if f.exists() and not shm_in_use(f))
+        assert not left, f'shared-memory files of the killed node left behind: {left}'
+    finally:
+        other.send_signal(signal.SIGINT)
+        finish(other, timeout=60.0)
+    wait_for(lambda: not run_pids(tmp_path / 'other'), 30.0, 'the other run to end')
