@@ -153,13 +153,15 @@ class NodeProcess:
         return '\n'.join(text[-lines:])
 
 
-def start_node(name: str, params_files: Sequence[Path], logdir: Path, env: dict[str, str],
-               extra: Sequence[str] = (), pass_fds: Sequence[int] = ()) -> NodeProcess:
-    """Start executable ``name`` with the run's parameters files, in a new process group;
+def start_node(name: str, params_files: Path | Sequence[Path], logdir: Path,
+               env: dict[str, str], extra: Sequence[str] = (), pass_fds: Sequence[int] = ()
+               ) -> NodeProcess:
+    """Start executable ``name`` with the run's parameters file(s), in a new process group;
     ``pass_fds``: descriptors it inherits (the domain lease)."""
     logdir.mkdir(parents=True, exist_ok=True)
     log = logdir / f'{name}.log'
-    files = [a for p in params_files for a in ('--params-file', str(p))]
+    paths = [params_files] if isinstance(params_files, Path) else list(params_files)
+    files = [a for p in paths for a in ('--params-file', str(p))]
     cmd = [*node_command(name), '--ros-args', *files, *extra]
     with open(log, 'wb') as f:
         popen = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=f,
