@@ -293,3 +293,21 @@ def test_paper_run_tracks() -> None:
     e1 = c['x'] - c['x_ref']
     assert np.all(np.isfinite(e1))
     assert np.abs(e1[-5000:]).max() < 0.1
+
+
+def test_shared_reference_is_computed_once_with_the_same_bits() -> None:
+    """A group whose lanes share the reference (and the nominal model) computes T(t_k) and the
+    reference model once per step; one whose lanes differ in them does not. Either way, with
+    the first lane diverging, every lane equals its experiment alone."""
+    rng = np.random.default_rng(8)
+    shared = [attack(SHORT, W=tuple(float(v) for v in rng.uniform(-1, 1, 4))) for _ in range(5)]
+    shared[0] = ctrl(shared[0], C=(1e6, 1e6, 1e6, 1e6))  # lane 0 diverges
+    own = [replace(e, reference=replace(e.reference, amplitude=float(a)))
+           for e, a in zip(shared, rng.uniform(1.0, 6.0, 5), strict=True)]
+    own.append(replace(SHORT, robot=replace(SHORT.robot, m_c=1.5)))
+    for exps in (shared, own):
+        assert len(batch_groups(exps)) == 1
+        batch = simulate_batch(exps)
+        assert batch[0].failed and not any(r.failed for r in batch[1:])
+        for exp, got in zip(exps, batch, strict=True):
+            assert_same(got, simulate(exp))

@@ -178,8 +178,25 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
         init_acc(ACC, SETTLE_FLOOR)
     for b in range(nb):
         FAILED[b] = -1
+    # Every lane with the same reference (a sweep that does not vary it): T(t_k) and the
+    # reference model are computed once per step for all of them, the same bits as each
+    # lane's own (the lanes' arithmetic does not depend on their neighbours).
+    same_ref = True
+    for b in range(1, nb):
+        for i in range(RP.shape[1]):
+            same_ref = same_ref and RP[b, i] == RP[0, i]
+        for i in range(NC.shape[1]):
+            same_ref = same_ref and NC[b, i] == NC[0, i]
+    R1 = np.zeros((4, 1))
+    NCT1 = np.ascontiguousarray(NCT[:, :1])
+    T1 = np.zeros(1)
+    Z1 = np.zeros(1)
+    K1 = np.empty((20, 1))
+    T0 = 0.0
     for k in range(n_steps):
         t = (k * dt_ns) / 1e9
+        if same_ref:
+            T0 = reference_input(RP[0], t)
         for i in range(4):
             for b in range(nb):
                 E[i, b] = X[i, b] - R[i, b]
@@ -189,7 +206,7 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
                 continue
             for i in range(4):
                 e[i] = E[i, b]
-            T = reference_input(RP[b], t)
+            T = T0 if same_ref else reference_input(RP[b], t)
             u = COUT[O_U, b]
             tau_cmd = (T + u) if CP[P_FF, b] != 0.0 else u
             noise = NA[b, k] if k < na else 0.0
@@ -239,7 +256,14 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
         # plant and reference model over [t_k, t_k + dt], every lane at once (a failed lane
         # goes on with its last values; nothing of it is recorded any more)
         rk4_lanes(model, PCT, X, TAU, WD, WD, dt, substeps, K)
-        rk4_lanes(LINEAR, NCT, R, TT, ZERO, ZERO, dt, 1, K)
+        if same_ref:
+            T1[0] = T0
+            rk4_lanes(LINEAR, NCT1, R1, T1, Z1, Z1, dt, 1, K1)
+            for i in range(4):
+                for b in range(nb):
+                    R[i, b] = R1[i, 0]
+        else:
+            rk4_lanes(LINEAR, NCT, R, TT, ZERO, ZERO, dt, 1, K)
         for b in range(nb):
             if FAILED[b] < 0:
                 for i in range(4):
