@@ -171,6 +171,12 @@ fdi_attacker:
       rbf_centers: [0.0, 0.0, 0.0, 0.0]  # -
       # rbf: width b
       rbf_width: 1.0  # -
+    # the command messages intercepted on /effort_cmd and forwarded on /effort: joint_state (the
+    # graph, joined with the state by stamp); float64_multi_array (ros2_control commands, one
+    # value per joint) or float64: a plain man in the middle, message k is step k
+    interface: joint_state  # joint_state | float64_multi_array | float64
+    # float64_multi_array: index of the attacked value
+    joint: 0  # -
 
 recorder:
   ros__parameters:

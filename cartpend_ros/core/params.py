@@ -15,7 +15,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from cartpend_ros.core.topology import EFFORT
+from cartpend_ros.core.topology import COMMAND_INTERFACES, EFFORT, EFFORT_CMD
 
 NODE_NAMES = ('plant', 'ismc_controller', 'fdi_attacker', 'recorder')
 
@@ -212,6 +212,14 @@ class AttackerParams:
     """The fdi_attacker node."""
 
     attack: AttackParams = field(default_factory=AttackParams)
+    interface: str = param('joint_state', doc='the command messages intercepted on '
+                           f'{EFFORT_CMD.name} and forwarded on {EFFORT.name}: joint_state (the '
+                           'graph, joined with the state by stamp); float64_multi_array '
+                           '(ros2_control commands, one value per joint) or float64: a plain '
+                           'man in the middle, message k is step k, no stamps needed',
+                           choices=tuple(COMMAND_INTERFACES))
+    joint: int = param(0, doc='float64_multi_array: index of the attacked value', lo=0,
+                       hi=1023)
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,14 @@ INT64 = 'std_msgs/msg/Int64'
 
 FIELDS = ('position', 'velocity', 'effort')
 
+COMMAND_INTERFACES: dict[str, str] = {
+    'joint_state': JOINT_STATE,  # the graph's own: effort[0], stamped, joined by stamp
+    'float64_multi_array': 'std_msgs/msg/Float64MultiArray',  # ros2_control's commands
+    'float64': 'std_msgs/msg/Float64',
+}
+"""The command message types the attacker can intercept on ``/effort_cmd`` and forward on
+``/effort`` (``fdi_attacker.interface``); the last two carry no stamp."""
+
 
 @dataclass(frozen=True)
 class Qos:
@@ -205,7 +213,8 @@ ISMC_STATE = Topic(
      Column('tau_3', 'position', 'tau_3')))
 PLANT_STATUS = Topic(
     '/plant/status', JOINT_STATE, STATUS_QOS, ('plant',), ('recorder', 'cartpend_supervisor'),
-    'status', 'every 1000 steps in lockstep, every step in realtime (latency in s)',
+    'status', 'every 1000 steps in lockstep and at least every second while the plant '
+    'advances, every step in realtime (latency in s); run: the run\'s identity',
     Layout(('step', 'n_steps', 'done', 'late', 'missing', 'safe_action', 'latency', 'error',
             'run'), 9, labelled=True))
 EXPERIMENT = Topic('/experiment', STRING, None, ('recorder',), (), 'bag',

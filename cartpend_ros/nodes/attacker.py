@@ -5,6 +5,14 @@ intercepted command of the same step), computes sigma_k with
 :class:`~cartpend_ros.core.runtime.AttackerRuntime` and publishes ``/effort`` k
 (tau_cmd + sigma) and the ground truth ``/attack/signal`` k ([sigma, active]). With
 ``attack.type: none`` it forwards the command unchanged. Nothing non-finite is forwarded.
+
+With ``interface: float64_multi_array`` or ``float64`` (ros2_control's forward_command_controller
+``commands``, one value per joint, or a single force) it is a plain man in the middle for any
+graph: every command message received on ``/effort_cmd`` (remap it onto the controller's topic)
+is message k = 0, 1, ... and step k of the attack (t_k = k dt for the attack window), its value
+``joint`` is replaced by tau + sigma_k and the message is published at once on ``/effort``
+(remap it onto the hardware's topic), with no stamp, handshake or join; the nn attack takes e
+from the latest ``/joint_states`` and ``/reference`` heard (zero before and without them).
 """
 
 from __future__ import annotations
@@ -27,6 +35,10 @@ class AttackerNode(GraphNode):
         super().__init__(topology.ATTACKER.name, argv)
         self.att = AttackerRuntime(self.exp, self.n_steps)
         self.dt_ns = self.exp.dt_ns
+        self.signal_layout = codec(topology.ATTACK_SIGNAL)
+        if self.exp.fdi_attacker.interface != 'joint_state':
+            self.mitm = ManInTheMiddle(self)
+            return
         self.states: dict[int, tuple[float, float, float, float]] = {}
         self.refs: dict[int, tuple[float, float, float, float]] = {}
         self.cmds: dict[int, float] = {}
@@ -37,7 +49,6 @@ class AttackerNode(GraphNode):
         self.ref_layout = codec(topology.REFERENCE)
         self.cmd_layout = codec(topology.EFFORT_CMD)
         self.effort_layout = codec(topology.EFFORT)
-        self.signal_layout = codec(topology.ATTACK_SIGNAL)
         self.effort_pub = self.publisher(topology.EFFORT)
         self.signal_pub = self.publisher(topology.ATTACK_SIGNAL)
         self.subs = [self.subscription(topology.JOINT_STATES, self.on_state),
@@ -81,6 +92,81 @@ class AttackerNode(GraphNode):
             self.effort_pub.publish(self.effort_layout.encode(t_ns, (), (), (tau,)))
             self.signal_pub.publish(self.signal_layout.encode(t_ns, (sigma, float(active))))
             self.next_k = k + 1
+
+
+class ManInTheMiddle:
+    """The attacker on a stamp-free command stream (see the module docstring)."""
+
+    def __init__(self, node: AttackerNode) -> None:
+        from cartpend_ros.nodes.common import message_class, ros_qos
+
+        self.node = node
+        cfg = node.exp.fdi_attacker
+        self.joint = cfg.joint
+        self.single = cfg.interface == 'float64'
+        self.msg_type = message_class(topology.COMMAND_INTERFACES[cfg.interface])
+        qos = ros_qos(topology.DATA_QOS)
+        self.k = 0
+        self.x = np.zeros(4)
+        self.r = np.zeros(4)
+        self.state_layout = codec(topology.JOINT_STATES)
+        self.ref_layout = codec(topology.REFERENCE)
+        self.pub = node.create_publisher(self.msg_type, topology.EFFORT.name, qos)
+        self.signal_pub = node.create_publisher(
+            message_class(topology.ATTACK_SIGNAL.type), topology.ATTACK_SIGNAL.name, qos)
+        self.sub = node.create_subscription(self.msg_type, topology.EFFORT_CMD.name,
+                                            self.on_command, qos)
+        self.state_sub = node.create_subscription(
+            message_class(topology.JOINT_STATES.type), topology.JOINT_STATES.name,
+            self.on_state, qos, raw=True)
+        self.ref_sub = node.create_subscription(
+            message_class(topology.REFERENCE.type), topology.REFERENCE.name, self.on_reference,
+            qos, raw=True)
+        AttackerRuntime(node.exp, 1).step(0, np.zeros(4), np.zeros(4), 0.0)
+        node.get_logger().info(
+            f'man in the middle: {cfg.interface} {self.sub.topic_name} -> '
+            f'{self.pub.topic_name}, attack {cfg.attack.type} on value {self.joint}')
+
+    def on_state(self, data: bytes) -> None:
+        _, p, v, _ = decode_joint_state(self.state_layout, data)
+        if len(p) >= 2 and len(v) >= 2:
+            self.x[:] = (p[0], p[1], v[0], v[1])
+
+    def on_reference(self, data: bytes) -> None:
+        _, p, v, _ = decode_joint_state(self.ref_layout, data)
+        if len(p) >= 2 and len(v) >= 2:
+            self.r[:] = (p[0], p[1], v[0], v[1])
+
+    def on_command(self, msg: object) -> None:
+        node = self.node
+        if node.exit_code is not None:
+            return
+        if self.single:
+            tau = float(msg.data)  # type: ignore[attr-defined]
+        else:
+            values = list(msg.data)  # type: ignore[attr-defined]
+            if self.joint >= len(values):
+                node.finish(1, f'{self.sub.topic_name}: a command of {len(values)} values has '
+                            f'no value {self.joint} (fdi_attacker.joint)')
+                return
+            tau = float(values[self.joint])
+        k = self.k
+        sigma, active = node.att.step(k, self.x, self.r, tau)
+        out = tau + sigma
+        if not math.isfinite(out):
+            node.finish(1, f'non-finite attacked command at message {k}: not forwarded')
+            return
+        fwd = self.msg_type()
+        if self.single:
+            fwd.data = out
+        else:
+            values[self.joint] = out
+            fwd.layout = msg.layout  # type: ignore[attr-defined]
+            fwd.data = values
+        self.pub.publish(fwd)
+        self.signal_pub.publish(node.signal_layout.encode(k * node.dt_ns,
+                                                          (sigma, float(active))))
+        self.k = k + 1
 
 
 def main(args: Sequence[str] | None = None) -> int:
