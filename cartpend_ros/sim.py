@@ -16,6 +16,7 @@ def run_sim(args: Any) -> int:
     up to the failure) when the loop produced non-finite values.
     """
     from cartpend_ros.analysis.rundir import staged_run_dir, write_run_dir
+    from cartpend_ros.core import compile_notice
     from cartpend_ros.core.loop import simulate
     from cartpend_ros.experiment import load_experiment, parse_override
 
@@ -24,6 +25,8 @@ def run_sim(args: Any) -> int:
         overrides['duration'] = float(args.duration)
     exp = load_experiment(args.config, overrides)
     with staged_run_dir(args.out, exp.name) as staged:
+        if notice := compile_notice():
+            print(notice, file=sys.stderr, flush=True)
         res = simulate(exp)
         notes = [f'simulation failed: {res.message}'] if res.failed else []
         metrics = write_run_dir(staged.tmp, exp, res.columns, extra_notes=notes)

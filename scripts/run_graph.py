@@ -4,10 +4,10 @@
     python scripts/run_graph.py config/paper.yaml [--duration S] [--mode lockstep|realtime]
                                 [--set NAME=VALUE ...] [--out DIR]
 
-The same code as ``cartpend run`` (cartpend_ros/graph.py): four node processes (plant,
-ismc_controller, fdi_attacker, recorder), each in its own process group, on a ROS_DOMAIN_ID no
-other run on this machine holds, with localhost discovery; then the run directory (bag,
-table.csv, metrics.json, figures, report.md).
+The same code as ``cartpend run`` (the package cartpend_ros/graph/): four node processes
+(plant, ismc_controller, fdi_attacker, recorder), each in its own process group, on a
+ROS_DOMAIN_ID no other run on this machine holds, reachable on loopback only; then the run
+directory (bag, table.csv, metrics.json, figures, report.md), written atomically.
 """
 
 import sys

@@ -486,6 +486,10 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
     building = _Interruptible()
     try:
         try:
+            from cartpend_ros.core import compile_notice
+
+            if notice := compile_notice():
+                print(notice, file=sys.stderr, flush=True)
             with building:
                 node = factory(argv)
         except InputError as exc:

@@ -30,7 +30,7 @@ def run_sweep(args: Any) -> int:
 
     Reads ``args.config``, ``vary``, ``samples``, ``seed``, ``scheduler``, ``keep_tables``,
     ``graph``, ``duration``, ``set`` (or ``overrides``), ``out`` and, when present, ``only``
-    (sample indices to run alone), ``no_lambda`` and ``quiet``.
+    (sample indices to run alone), ``no_lambda``, ``no_figures`` and ``quiet``.
     """
     from cartpend_ros.experiment import parse_override
 
@@ -53,6 +53,10 @@ def run_sweep(args: Any) -> int:
     t0 = time.perf_counter()
     exps = validate(design, indices)  # every sample, before any work (ConfigError: exit 2)
     t_validate = time.perf_counter() - t0
+    from cartpend_ros.core import compile_notice
+
+    if (notice := compile_notice()) and not quiet:
+        print(notice, file=sys.stderr, flush=True)
     client = connect(args.scheduler) if getattr(args, 'scheduler', None) else None
     try:
         return _sweep_into(args, design, indices, exps, only, k, client, quiet, t_validate)
@@ -129,7 +133,8 @@ def _sweep_into(args: Any, design: Design, indices: list[int], exps: list[Experi
             print(f'  sample {i}: {"match" if c.ok else "MISMATCH"} (max |diff| '
                   f'{c.max_abs_diff:.3g}{", " + c.worst_column if c.worst_column else ""}): '
                   f'{c.message.splitlines()[0] if c.message else ""}', file=sys.stderr)
-    write_outputs(outdir, design, results, facts, checks, argv=sys.argv)
+    write_outputs(outdir, design, results, facts, checks, argv=sys.argv,
+                  figures=not getattr(args, 'no_figures', False))
     n_failed = sum(r.failed for r in results)
     if not quiet:
         rate = facts['sim_s_per_wall_s'] or math.nan
