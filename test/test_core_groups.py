@@ -31,7 +31,9 @@ RBF_CENTRES = (0.0, 0.0, 0.0, 0.0, 0.5, 0.7, 0.3, -0.1)  # two centres
 BASE = {'duration': DURATION, 'fdi_attacker.attack.start': 0.05}
 # Choices and bools that only the ROS 2 graph reads (simulate is lockstep and never misses a
 # command): they cannot change a simulation, and the test checks that they do not.
-GRAPH_ONLY = frozenset({'mode', 'plant.safe_action'})
+# the graph's own choices: realtime scheduling, the safe action of a plant that misses
+# commands, and the message type the attacker intercepts
+GRAPH_ONLY = frozenset({'mode', 'plant.safe_action', 'fdi_attacker.interface'})
 
 
 def _changed(v: float, spec: ParamSpec) -> float:
