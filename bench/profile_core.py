@@ -12,7 +12,10 @@ step), with 1 lane (how ``simulate`` and the nodes call it) and with ``LANES`` l
   and ``LANES`` lanes) and cyclic Jacobi from scratch (``lambda_min_sym``, its fallback), on
   the M of a paper run (copying M into the lanes included);
 - ``rk4_lanes`` of the linear plant (two per step: the plant and the reference model);
-- ``attack_step`` (nn, with its own Psi) and ``attack_from_psi`` (Psi passed on).
+- ``attack_step`` (nn, with its own Psi) and ``attack_from_psi`` (Psi passed on);
+- the whole batch kernel (``simulate_batch``, one thread) one feature at a time: the bare
+  step, lambda_min(M), the streamed metrics, recording t, x, theta, recording every column
+  (:func:`batch_profile`; ``--batch`` runs only this).
 
 ``bench/bench_core.py`` calls :func:`profile` unless ``--no-profile``; run alone it prints the
 table. Figures move with the load of the machine; compare pieces of one run.
@@ -209,13 +212,77 @@ def profile(quick: bool = False, repeats: int = 3) -> dict[str, Any]:
             'markdown': '\n'.join(lines)}
 
 
+BATCH_CASES: dict[str, dict[str, Any]] = {
+    'bare step (no table, no lambda_min, no metrics)': {'record': (), 'with_lambda': False},
+    '+ lambda_min(M) at every step': {'record': (), 'with_lambda': True},
+    '+ metrics streamed (no lambda_min)': {'record': (), 'with_lambda': False, 'stream': True},
+    '+ metrics streamed and lambda_min (a sweep)': {'record': (), 'with_lambda': True,
+                                                   'stream': True},
+    '+ recording t, x, theta': {'record': ('t', 'x', 'theta'), 'with_lambda': False},
+    '+ recording every column (the default, lambda_min included)': {},
+}
+
+
+def batch_profile(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
+    """The whole batch kernel, one thread, one feature at a time: ns per lane-step of each
+    case on the same experiments (a sweep's: per-lane W and c2), best of ``repeats``; the
+    differences to the bare step are what each feature costs inside the kernel (the cases
+    in turn, ``repeats`` rounds)."""
+    import numba
+
+    from cartpend_ros.core.loop import simulate_batch
+    from cartpend_ros.sweep import build_design, validate
+
+    lanes = LANES * (1 if quick else 2)
+    duration = 2.0 if quick else 10.0
+    exps = validate(build_design(ROOT / 'config' / 'paper.yaml',
+                                 ['fdi_attacker.attack.W[1]=uniform(-2.0, 2.0)',
+                                  'ismc_controller.c2=uniform(0.5, 3.0)'],
+                                 samples=lanes, seed=1, duration=duration))
+    steps = exps[0].n_steps() * lanes
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    calls = {}
+    for name, case in BATCH_CASES.items():
+        kw = {k: v for k, v in case.items() if k != 'stream'}
+        if case.get('stream'):
+            kw['settle_times'] = [duration / 2] * lanes
+        calls[name] = kw
+    best = dict.fromkeys(calls, float('inf'))
+    try:
+        for kw in calls.values():  # load the cached kernels
+            simulate_batch(exps[:1], 0.01, **{**kw, 'settle_times': [0.005]}
+                           if 'settle_times' in kw else kw)
+        for _ in range(repeats):  # round robin: a change of the machine's load hits every case
+            for name, kw in calls.items():
+                t = time.perf_counter()
+                simulate_batch(exps, **kw)
+                best[name] = min(best[name], time.perf_counter() - t)
+    finally:
+        numba.set_num_threads(threads)
+    ns = {k: v / steps * 1e9 for k, v in best.items()}
+    bare = next(iter(ns.values()))
+    lines = [f'| case ({lanes} experiments x {duration:g} s, 1 thread) | ns per lane-step | '
+             'over the bare step |', '|---|---:|---:|']
+    lines += [f'| {k} | {v:.0f} | {v - bare:+.0f} |' for k, v in ns.items()]
+    return {'ns_per_lane_step': ns, 'experiments': lanes, 'duration_s': duration,
+            'markdown': '\n'.join(lines)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true')
     ap.add_argument('--json', action='store_true')
+    ap.add_argument('--batch', action='store_true', help='only the whole-kernel cases')
     args = ap.parse_args()
-    res = profile(quick=args.quick)
-    print(json.dumps(res, indent=2) if args.json else res['markdown'])
+    res = {} if args.batch else profile(quick=args.quick)
+    res['batch'] = batch_profile(quick=args.quick)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(res.get('markdown', ''))
+        print()
+        print(res['batch']['markdown'])
     return 0
 
 

@@ -27,7 +27,8 @@ SCRIPTS = [
     ('core', ['bench_core.py', '--no-profile'], 'results_core.json'),
     ('bag', ['bench_bag.py'], 'results_bag.json'),
     ('graph', ['bench_graph.py', '--steps', '10000'], 'results_graph.json'),
-    ('sweep', ['bench_sweep.py', '--samples', '1000'], 'results_sweep_1000.json'),
+    ('sweep', ['bench_sweep.py', '--samples', '1000', '--duration', '60'],
+     'results_sweep_1000.json'),
 ]
 
 
@@ -129,11 +130,35 @@ def render(res: dict[str, object]) -> str:
             f'{fmt(c["mcap_raw"]["us_per_message"])}',
             f'{fmt(bag["ratios"]["rosbags"])}×; {fmt(bag["ratios"]["mcap_ros2"])}×; '
             f'{fmt(bag["ratios"]["mcap_raw"])}×')
-    if isinstance(sweep, dict) and sweep.get('result'):
-        s = sweep['result']
-        row(f'`cartpend sweep`, {s["samples"]:,} samples of {fmt(s["duration_s"])} s',
-            f'{fmt(s["sim_s_per_wall_s"])} simulated s per wall s (peak RSS '
-            f'{fmt(s["peak_rss_mb"])} MB)', '', '')
+    if isinstance(sweep, dict) and sweep.get('sweep'):
+        s, k = sweep['sweep'], sweep.get('kernel') or {}
+        ks = k.get('streamed')
+        row(f'`cartpend sweep` end to end, {s["samples"]:,} samples of {fmt(s["duration_s"])} s '
+            '(simulated s per wall s)',
+            f'{fmt(s["sim_s_per_wall_s"])} ({100 * s["overhead_share"]:.1f} % of the wall time '
+            f'outside the chunks, figures included; peak RSS {fmt(s["peak_rss_mb"])} MB)',
+            f'kernel on the same samples, metrics streamed: {fmt(ks["sim_s_per_wall_s"])}'
+            if ks else '', f'{sweep["sweep_vs_kernel"]:.2f}' if ks else '')
+        c = sweep.get('cluster')
+        if c:
+            row('`cartpend sweep --scheduler`, LocalCluster of 2 workers (same samples)',
+                f'{fmt(c["sim_s_per_wall_s"])} simulated s per wall s',
+                f'local: {fmt(s["sim_s_per_wall_s"])}',
+                f'{c["sim_s_per_wall_s"] / s["sim_s_per_wall_s"]:.2f}')
+        for key, what in (('default_columns', 'every column (the default)'),
+                          ('x_theta', 't, x, θ only')):
+            if k.get(key):
+                row(f'`simulate_batch`, 200 × 20 s, {what} (simulated s per wall s)',
+                    fmt(k[key]['sim_s_per_wall_s']), '', '')
+        r = sweep.get('rss')
+        if r and r.get('by_samples'):
+            bs = ', '.join(f'{x["samples"]:,} × {fmt(x["duration_s"])} s: '
+                           f'{fmt(x["peak_rss_mb"])} MB' for x in r['by_samples'])
+            bd = ', '.join(f'{x["samples"]:,} × {fmt(x["duration_s"])} s: '
+                           f'{fmt(x["peak_rss_mb"])} MB' for x in r['by_duration'])
+            ex = r.get('extrapolated_100000_mb')
+            row('`cartpend sweep` peak RSS', f'{bs}; {bd}',
+                f'100,000 samples, extrapolated: {fmt(ex)} MB' if ex else '', '')
     d = res.get('design')
     if isinstance(d, dict):
         row('LMI design (55)-(56), decay 0.5', f'{fmt(d["median_s"] * 1e3)} ms '

@@ -177,7 +177,8 @@ def test_non_finite_runs_are_left_to_the_table() -> None:
     res = simulate_batch(exps, record=(), settle_times=[0.75, 0.75])
     assert res[1].failed
     out = run_chunk(list(enumerate(exps)))
-    want = compute_metrics(simulate(bad).columns, bad)
+    with np.errstate(all='ignore'):  # the diverged run's huge values before its NaN rows
+        want = compute_metrics(simulate(bad).columns, bad)
     assert out[1].failed
     assert list(out[1].metrics) == list(want)
     assert all(out[1].metrics[k] == want[k] or (math.isnan(out[1].metrics[k])

@@ -14,6 +14,7 @@ import io
 import json
 import math
 import platform
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -148,15 +149,19 @@ def write_outputs(outdir: Path, design: Design, results: Sequence[SampleResult],
     sweep.json document."""
     from cartpend_ros.analysis.sweep_plots import write_figures
 
+    t0 = time.perf_counter()
     with (outdir / 'samples.csv').open('w', encoding='utf-8', newline='') as f:
         _write_samples(f, design, results)
+    t1 = time.perf_counter()
     figs = write_figures(design, results, outdir / 'figures') if figures else []
+    t2 = time.perf_counter()
     (outdir / 'summary.md').write_text(summary_md(design, results, facts, figs, checks, outdir),
                                        encoding='utf-8')
     doc: dict[str, Any] = {
         'design': design.to_json(),
         'only': facts.get('only'),
-        'run': {k: v for k, v in facts.items() if k != 'only'},
+        'run': {**{k: v for k, v in facts.items() if k != 'only'},
+                'samples_csv_s': t1 - t0, 'figures_s': t2 - t1},
         'failed': [{'index': r.index, 'message': r.message} for r in results if r.failed],
         'graph_checks': [c.to_json() for c in checks],
         'figures': [f.relative_to(outdir).as_posix() for f in figs],
