@@ -123,6 +123,10 @@ class SimResult:
 
 LANES = 32  # experiments a thread steps together (controller_lanes vectorizes across them)
 
+# Where the loop finds a recorded column: the time, a row of the plant state X or of the
+# reference state R, of the controller's outputs or state, or one of its per-lane arrays.
+K_T, K_X, K_R, K_OUT, K_CS, K_CMD, K_TAU, K_SIG, K_TT, K_ACT = range(10)
+
 
 @njit(cache=True)
 def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, PC: F64,
@@ -145,7 +149,6 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     """
     nb = X0.shape[0]
     n = int(CP[P_N, 0])
-    row = np.empty(COL_W_HAT + n + N_EXTRA)
     X = np.ascontiguousarray(X0.T)  # (4, nb): lanes last, as rk4_lanes wants them
     R = np.zeros((4, nb))
     PCT = np.ascontiguousarray(PC.T)
@@ -171,6 +174,34 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     o_w = state_block(n, BLK_W)
     c_x = COL_W_HAT + n  # the columns after the weights
     nsel = sel.shape[0]
+    # where each position of a row (table_columns(n)) comes from: a kind K_* and an index
+    kind = np.empty(c_x + N_EXTRA, dtype=np.int64)
+    index = np.zeros(c_x + N_EXTRA, dtype=np.int64)
+    kind[COL_T] = K_T
+    for i in range(4):
+        kind[COL_STATE[i]] = K_X
+        index[COL_STATE[i]] = i
+        kind[COL_REFERENCE[i]] = K_R
+        index[COL_REFERENCE[i]] = i
+    kind[COL_EFFORT_CMD] = K_CMD
+    kind[COL_EFFORT] = K_TAU
+    kind[COL_ATTACK] = K_SIG
+    kind[COL_SLIDING_SURFACE] = K_OUT
+    index[COL_SLIDING_SURFACE] = O_S
+    for i in range(n):
+        kind[COL_W_HAT + i] = K_CS
+        index[COL_W_HAT + i] = o_w + i
+    kind[c_x + EXTRA_REFERENCE_INPUT] = K_TT
+    kind[c_x + EXTRA_ATTACK_ACTIVE] = K_ACT
+    for x, o in ((EXTRA_DELTA_R_HAT, O_DR), (EXTRA_LAMBDA_MIN, O_LMIN), (EXTRA_TAU_1, O_TAU1),
+                 (EXTRA_TAU_2, O_TAU2), (EXTRA_TAU_3, O_TAU3)):
+        kind[c_x + x] = K_OUT
+        index[c_x + x] = o
+    SRC = np.empty(nsel, dtype=np.int64)
+    IDX = np.empty(nsel, dtype=np.int64)
+    for j in range(nsel):
+        SRC[j] = kind[sel[j]]
+        IDX[j] = index[sel[j]]
     ACC = np.empty((acc_rows(n) if stream else 0, nb))
     WR = np.ascontiguousarray(WREF.T)  # (n, nb)
     ACCTMP = np.empty((acc_scratch_rows(n), nb))
@@ -228,27 +259,31 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             ACT[b] = aout[1]
             WD[b] = wd
             TT[b] = T
-            if nsel == 0:
-                continue
-            row[COL_T] = t
-            for i in range(4):
-                row[COL_STATE[i]] = X[i, b]
-                row[COL_REFERENCE[i]] = R[i, b]
-            row[COL_EFFORT_CMD] = tau_cmd
-            row[COL_EFFORT] = tau
-            row[COL_ATTACK] = aout[0]
-            row[COL_SLIDING_SURFACE] = COUT[O_S, b]
-            for i in range(n):
-                row[COL_W_HAT + i] = CS[o_w + i, b]
-            row[c_x + EXTRA_REFERENCE_INPUT] = T
-            row[c_x + EXTRA_ATTACK_ACTIVE] = aout[1]
-            row[c_x + EXTRA_DELTA_R_HAT] = COUT[O_DR, b]
-            row[c_x + EXTRA_LAMBDA_MIN] = COUT[O_LMIN, b]
-            row[c_x + EXTRA_TAU_1] = COUT[O_TAU1, b]
-            row[c_x + EXTRA_TAU_2] = COUT[O_TAU2, b]
-            row[c_x + EXTRA_TAU_3] = COUT[O_TAU3, b]
-            for j in range(nsel):
-                OUT[b, k, j] = row[sel[j]]
+        # the selected columns of row k, one column at a time over the lanes (a lane that
+        # failed gets NaN in these rows at the end)
+        for j in range(nsel):
+            kd = SRC[j]
+            ix = IDX[j]
+            if kd == K_T:
+                for b in range(nb):
+                    OUT[b, k, j] = t
+            elif kd == K_X:
+                for b in range(nb):
+                    OUT[b, k, j] = X[ix, b]
+            elif kd == K_R:
+                for b in range(nb):
+                    OUT[b, k, j] = R[ix, b]
+            elif kd == K_OUT:
+                for b in range(nb):
+                    OUT[b, k, j] = COUT[ix, b]
+            elif kd == K_CS:
+                for b in range(nb):
+                    OUT[b, k, j] = CS[ix, b]
+            else:
+                L = CMD if kd == K_CMD else (TAU if kd == K_TAU else (
+                    SIG if kd == K_SIG else (TT if kd == K_TT else ACT)))
+                for b in range(nb):
+                    OUT[b, k, j] = L[b]
         if stream:
             accumulate_lanes(k, n_steps, k_settle, E, TAU, CMD, SIG, ACT, COUT[O_S],
                              COUT[O_DR], COUT[O_LMIN], CS, o_w, SC, SC_PSI, n, WR, ETA,
