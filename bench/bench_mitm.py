@@ -8,7 +8,9 @@ time) at ``--rate`` for ``--messages`` messages; a sink measures, per message, t
 publishing to receiving. Measured side by side in one run: the sink subscribed to the source's
 topic directly, and the sink behind ``fdi_attacker`` with ``interface: float64_multi_array``
 in realtime mode (a separate process, attack ``bias``). The difference of the percentiles is
-what the attacker adds. Source and sink share one process and one executor thread.
+what the attacker adds. Source and sink share one process and one executor thread; streaming
+starts ``SETTLE_S`` after the endpoints match (the attacker's start-up, e.g. its scheduling
+set-up, is not a per-message cost).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+SETTLE_S = 2.0  # after the match, before streaming: the attacker finishes starting up
 
 
 def attacker_config(tmp: Path, overrides: dict[str, object]) -> Path:
@@ -139,6 +142,7 @@ def measure(n: int, rate: float) -> dict[str, Any]:
         direct = Endpoints(lease.domain_id, '/commands', '/commands')
         try:
             assert direct.wait_matched(20.0), 'direct endpoints did not match'
+            time.sleep(SETTLE_S)
             direct.stream(n, rate)
             assert direct.wait_received(n, 20.0), 'direct: messages lost'
             out['direct_us'] = _stats(latencies_us(direct.received))
@@ -153,6 +157,7 @@ def measure(n: int, rate: float) -> dict[str, Any]:
             ends = Endpoints(lease.domain_id, '/commands_raw', '/commands')
             try:
                 assert ends.wait_matched(60.0), 'attacker did not match'
+                time.sleep(SETTLE_S)
                 ends.stream(n, rate)
                 assert ends.wait_received(n, 30.0), 'via attacker: messages lost'
                 got = ends.received

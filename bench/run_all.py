@@ -29,6 +29,7 @@ SCRIPTS = [
     ('graph', ['bench_graph.py', '--steps', '10000'], 'results_graph.json'),
     ('sweep', ['bench_sweep.py', '--samples', '1000', '--duration', '60'],
      'results_sweep_1000.json'),
+    ('mitm', ['bench_mitm.py'], 'results_mitm.json'),
 ]
 
 
@@ -159,6 +160,14 @@ def render(res: dict[str, object]) -> str:
             ex = r.get('extrapolated_100000_mb')
             row('`cartpend sweep` peak RSS', f'{bs}; {bd}',
                 f'100,000 samples, extrapolated: {fmt(ex)} MB' if ex else '', '')
+    mitm = res.get('mitm')
+    if isinstance(mitm, dict) and mitm:
+        v, dr, a = mitm['via_attacker_us'], mitm['direct_us'], mitm['added_us']
+        row(f'attacker as a man in the middle of a Float64MultiArray stream at '
+            f'{fmt(mitm["rate_hz"])} Hz, realtime (latency per message, µs)',
+            f'p50 {fmt(v["p50"])}, p99 {fmt(v["p99"])}',
+            f'direct connection: p50 {fmt(dr["p50"])}, p99 {fmt(dr["p99"])}',
+            f'+{fmt(a["p50"])} / +{fmt(a["p99"])} µs')
     d = res.get('design')
     if isinstance(d, dict):
         row('LMI design (55)-(56), decay 0.5', f'{fmt(d["median_s"] * 1e3)} ms '
@@ -176,7 +185,7 @@ def main() -> int:
     unknown = only - {name for name, _, _ in SCRIPTS} - {'design'}
     if unknown:
         print(f'error: unknown benchmark(s) {sorted(unknown)}; choose from core, bag, graph, '
-              'sweep, design (none: all)', file=sys.stderr)
+              'sweep, mitm, design (none: all)', file=sys.stderr)
         return 2
     res: dict[str, object] = {'machine': machine()}
     failed = []

@@ -106,6 +106,8 @@ class ManInTheMiddle:
         self.single = cfg.interface == 'float64'
         self.msg_type = message_class(topology.COMMAND_INTERFACES[cfg.interface])
         qos = ros_qos(topology.DATA_QOS)
+        # the compiled step loaded before the endpoints exist: no command waits for it
+        AttackerRuntime(node.exp, 1).step(0, np.zeros(4), np.zeros(4), 0.0)
         self.k = 0
         self.x = np.zeros(4)
         self.r = np.zeros(4)
@@ -122,7 +124,6 @@ class ManInTheMiddle:
         self.ref_sub = node.create_subscription(
             message_class(topology.REFERENCE.type), topology.REFERENCE.name, self.on_reference,
             qos, raw=True)
-        AttackerRuntime(node.exp, 1).step(0, np.zeros(4), np.zeros(4), 0.0)
         node.get_logger().info(
             f'man in the middle: {cfg.interface} {self.sub.topic_name} -> '
             f'{self.pub.topic_name}, attack {cfg.attack.type} on value {self.joint}')
