@@ -15,7 +15,7 @@ from types import FrameType, TracebackType
 from typing import Any
 
 from cartpend_ros.core import topology
-from cartpend_ros.core.errors import GraphError, InputError
+from cartpend_ros.core.errors import GraphError
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.topology import Graph
 from cartpend_ros.graph.dds import dds_variables, graph_environment, write_profile
@@ -282,12 +282,12 @@ def _stop_all(procs: dict[str, NodeProcess]) -> None:
 def run_graph(args: Any) -> int:
     """``cartpend run CONFIG [--duration S] [--mode M] [--set ...] [--out DIR]``.
 
-    The run directory is written atomically (:func:`~cartpend_ros.analysis.rundir.
-    staged_run_dir`): the graph runs in a temporary sibling, renamed onto the run directory
-    when the run ends (done, failed or interrupted: the bag and the logs are kept); bad input
-    (exit 2) leaves nothing.
+    Unlike ``sim``, ``analyze`` and ``compare``, the run directory is written in place while
+    the graph runs, so that its logs and bag can be followed; bad input is refused before it
+    is created (nothing written), and a failed or interrupted run keeps its bag and logs.
     """
-    from cartpend_ros.analysis.rundir import staged_run_dir
+    from cartpend_ros.analysis.rundir import new_run_dir
+    from cartpend_ros.core import compile_notice
     from cartpend_ros.experiment import load_experiment, parse_override
 
     overrides: dict[str, object] = dict(parse_override(s) for s in (args.set or []))
@@ -296,37 +296,23 @@ def run_graph(args: Any) -> int:
     if getattr(args, 'mode', None):
         overrides['mode'] = args.mode
     exp = load_experiment(args.config, overrides)
-    with staged_run_dir(args.out, exp.name) as staged:
-        print(f'run directory: {staged.label} (in {staged.tmp} while the graph runs)',
+    rundir = new_run_dir(args.out, exp.name)
+    print(f'run directory: {rundir}', file=sys.stderr)
+    if notice := compile_notice():
+        print(f'{notice} (each node, before the graph starts)', file=sys.stderr, flush=True)
+    try:
+        res = run_experiment_graph(exp, rundir, attacker=not getattr(args, 'no_attacker', False))
+    except Interrupted as exc:
+        for s in SignalGuard.SIGNALS:  # the graph is down: more Ctrl-C only cut the message
+            signal.signal(s, signal.SIG_IGN)
+        print(f'\ninterrupted ({exc}); graph stopped, bag closed in {rundir / "bag"}',
               file=sys.stderr)
-        from cartpend_ros.core import compile_notice
-
-        if notice := compile_notice():
-            print(f'{notice} (each node, before the graph starts)', file=sys.stderr, flush=True)
-        try:
-            res = run_experiment_graph(exp, staged.tmp,
-                                       attacker=not getattr(args, 'no_attacker', False))
-        except Interrupted as exc:
-            for s in SignalGuard.SIGNALS:  # the graph is down: more Ctrl-C only cut the message
-                signal.signal(s, signal.SIG_IGN)
-            done = staged.commit()
-            print(f'\ninterrupted ({exc}); graph stopped, bag closed in {done / "bag"}',
-                  file=sys.stderr)
-            return 130 if exc.signum == signal.SIGINT else 143
-        if res.exit_code == 2:
-            raise InputError(res.message.splitlines()[0] if res.message else 'bad input')
-        if res.exit_code != 0:
-            done = staged.commit()
-            print(f'error: {res.message.replace(str(staged.tmp), str(done))}', file=sys.stderr)
-            return res.exit_code
-        print(f'graph: {res.message}', file=sys.stderr)
-        code = analyze_into(res.bag, staged.tmp, exp.n_steps(), quiet=True)
-        done = staged.commit()
-    print(f'wrote {done}', file=sys.stderr)
-    if code != 0:
-        print(f'error: the bag holds fewer than the {exp.n_steps()} steps the graph ran; see '
-              f'{done / "table.csv"}', file=sys.stderr)
-    return code
+        return 130 if exc.signum == signal.SIGINT else 143
+    if res.exit_code != 0:
+        print(f'error: {res.message}', file=sys.stderr)
+        return res.exit_code
+    print(f'graph: {res.message}', file=sys.stderr)
+    return analyze_into(res.bag, rundir, exp.n_steps())
 
 
 def analyze_into(bag: Path, rundir: Path, n_steps: int | None = None, *,
