@@ -250,13 +250,16 @@ PROCESS_NODES = tuple(n for n in NODES if n.executable is not None)
 TIME_MASTER = PLANT.name
 
 
+_TOPICS_BY_NAME = {t.name: t for t in TOPICS}
+
+
 def topic(name: str) -> Topic:
     """The declared topic called ``name``."""
-    for t in TOPICS:
-        if t.name == name:
-            return t
-    msg = f'no topic {name!r} in the graph'
-    raise KeyError(msg)
+    t = _find(name)
+    if t is None:
+        msg = f'no topic {name!r} in the graph'
+        raise KeyError(msg)
+    return t
 
 
 def node(name: str) -> Node:
@@ -388,10 +391,7 @@ class Graph:
 
 
 def _find(name: str) -> Topic | None:
-    for t in TOPICS:
-        if t.name == name:
-            return t
-    return None
+    return _TOPICS_BY_NAME.get(name)
 
 
 FULL_GRAPH = Graph()

@@ -231,13 +231,11 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         self.seat = topology.node(node_name)
         self.exit_code: int | None = None
         self.done = Future()
-        self.with_attacker = bool(self._runtime('graph.attacker', True))
-        self.with_recorder = bool(self._runtime('graph.recorder', True))
-        self.supervised = bool(self._runtime('graph.supervised', False))
         self.run_id = int(self._runtime(RUN_ID, 0))
         self.supervisor_pid = int(self._runtime(SUPERVISOR_PID, 0))
-        self.graph = Graph.of(attacker=self.with_attacker, recorder=self.with_recorder,
-                              supervised=self.supervised)
+        self.graph = Graph.of(attacker=bool(self._runtime('graph.attacker', True)),
+                              recorder=bool(self._runtime('graph.recorder', True)),
+                              supervised=bool(self._runtime('graph.supervised', False)))
         self.exp, self.file_experiment = self._load_experiment(node_name, argv)
         self.n_steps = self.exp.n_steps()
         self._ready_checks: list[tuple[str, Callable[[], int], int]] = []

@@ -19,12 +19,11 @@ from cartpend_ros.analysis.bag.sources import (
     STATE_TOPIC,
     STATUS,
     STATUS_CELLS,
-    absent_columns,
     column_sources,
     expected_topics,
-    recorded_graph,
 )
 from cartpend_ros.core.columns import REALTIME_COLUMNS, table_columns
+from cartpend_ros.core.topology import Graph
 
 if TYPE_CHECKING:
     from cartpend_ros.analysis.bag.scan import Scan
@@ -79,9 +78,9 @@ def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str]
     c = exp.ismc_controller
     n_w = n_features(c.psi, c.rbf_centers)
     names = table_columns(n_w)
-    graph = recorded_graph(scan.channel_topics)
+    graph = Graph.from_recorded(scan.channel_topics)
     sources = column_sources(n_w, graph)
-    absent = absent_columns(n_w, graph)
+    absent = graph.absent_columns(n_w)  # no node of this run publishes them
     decoded = {t: d.result() for t, d in scan.decoders.items()}
     aligned = {t: align_steps(decoded[t][0], dt_ns, n_steps, t, warnings,
                               beyond_ok=t == STATUS) for t in decoded}

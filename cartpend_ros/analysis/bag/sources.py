@@ -10,8 +10,6 @@ is 0 (interfaces.md).
 
 from __future__ import annotations
 
-from collections.abc import Collection
-
 from cartpend_ros.core import topology
 from cartpend_ros.core.topology import Graph
 
@@ -40,23 +38,12 @@ STATUS_CELLS: dict[str, tuple[str, str]] = {
 plant's last status, nonzero when the plant failed."""
 
 
-def recorded_graph(topics: Collection[str]) -> Graph:
-    """The graph that recorded a bag with channels on ``topics``."""
-    return Graph.from_recorded(topics)
-
-
 def column_sources(n_weights: int, graph: Graph | None = None
                    ) -> dict[str, tuple[str, str, str]]:
     """Run-table column -> (topic, JointState field, joint name or label) in ``graph``
     (default: every seat taken), for the columns some node of it publishes."""
     g = topology.FULL_GRAPH if graph is None else graph
     return {col: (t.name, c.field, c.name) for col, (t, c) in g.column_sources(n_weights).items()}
-
-
-def absent_columns(n_weights: int, graph: Graph) -> dict[str, float]:
-    """Run-table column -> its constant value, for the columns no node of ``graph`` publishes
-    (no attacker: the attack is 0)."""
-    return graph.absent_columns(n_weights)
 
 
 def expected_topics(graph: Graph) -> list[str]:
