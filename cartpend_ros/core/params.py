@@ -278,6 +278,17 @@ class Experiment:
         return dataclasses.replace(self, **changes)
 
 
+def sliding_gain(robot: RobotParams, L: tuple[float, ...]) -> tuple[float, float]:
+    """L B of the nominal error system (B = [0, 0, E/D], :func:`~cartpend_ros.core.model.
+    error_system`), in plain Python for the experiment's checks, and the scale it is zero
+    against: (L B, (|L_3 E_1| + |L_4 E_2|) / D), L B rounding to 0 when it is below ~1e-15
+    times the scale."""
+    J = robot.I + robot.M_p * robot.l * robot.l
+    D = (robot.m_c + robot.M_p) * robot.I + robot.M_p * robot.m_c * robot.l * robot.l
+    a, b = L[2] * J, L[3] * (-robot.M_p * robot.l)
+    return (a + b) / D, (abs(a) + abs(b)) / D
+
+
 def n_features(psi: str, rbf_centers: tuple[float, ...]) -> int:
     """Number of features n of an activation: 4 for tanh and logistic, one per RBF centre."""
     return len(rbf_centers) // 4 if psi == 'rbf' else 4

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from cartpend_ros.core.columns import REALTIME_COLUMNS, table_columns
-from cartpend_ros.core.params import Experiment, n_features
+from cartpend_ros.core.params import Experiment, RobotParams, n_features, sliding_gain
 from cartpend_ros.experiment.errors import Where
 from cartpend_ros.experiment.limits import TABLE_BYTES
 from cartpend_ros.experiment.rcl import format_float
@@ -124,6 +124,24 @@ def _cross_check(values: Mapping[str, object], where: Where) -> None:
                             f'after fdi_attacker.attack.start = {start!r} s, got {stop!r}')
         multiple('fdi_attacker.attack.stop', stop)
     multiple('fdi_attacker.attack.shift', typing.cast(float, values['fdi_attacker.attack.shift']))
+    _sliding_gain(values, where)
+
+
+def _sliding_gain(values: Mapping[str, object], where: Where) -> None:
+    """L B = 0 leaves the sliding variable blind to the control (z = L B S, and tau_3 acts
+    through z): an error for the laws that use it (ismc, smc); a small L B stays a warning of
+    ``cartpend design``."""
+    if values['ismc_controller.control'] not in ('ismc', 'smc'):
+        return
+    robot = RobotParams(**{f.name: values[f'robot.{f.name}']
+                           for f in dataclasses.fields(RobotParams)})
+    L = typing.cast(tuple[float, ...], values['ismc_controller.L'])
+    lb, scale = sliding_gain(robot, L)
+    if not abs(lb) > 1e-12 * scale:
+        raise where.err('ismc_controller.L', f'LB = {lb:.3g}: L = {list(L)} makes the sliding '
+                        'variable blind to the control (B = [0, 0, E/D], so L B = (L_3 E_1 + '
+                        'L_4 E_2)/D must not be 0); e.g. L = B^+ gives L B = 1 (cartpend '
+                        'design prints it)')
 
 
 def _table_size(duration: float, dt: float, n_columns: int, where: Where) -> None:
