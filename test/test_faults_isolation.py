@@ -179,3 +179,101 @@ def test_sigkill_node_while_another_graph_runs(tmp_path: Path) -> None:
         other.send_signal(signal.SIGINT)
         finish(other, timeout=60.0)
     wait_for(lambda: not run_pids(tmp_path / 'other'), 30.0, 'the other run to end')
+
+
+# -- another run's recorder progress ------------------------------------------------------------
+_PROGRESS_FORGER = '''
+import sys, time
+import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Int64MultiArray
+from cartpend_ros.core import topology
+run = int(sys.argv[1])
+rclpy.init()
+node = rclpy.create_node('progress_forger')
+at = topology.PLANT_STATUS.layout.index
+seen = {'step': -1, 'at': time.monotonic()}
+def on_status(msg):
+    if msg.position[at('run')] == float(run) and msg.position[at('step')] > seen['step']:
+        seen['step'], seen['at'] = int(msg.position[at('step')]), time.monotonic()
+node.create_subscription(JointState, topology.PLANT_STATUS.name, on_status,
+                         QoSProfile(depth=5000, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+pub = node.create_publisher(Int64MultiArray, topology.PROGRESS.name,
+                            QoSProfile(depth=16, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+while pub.get_subscription_count() < 1:  # the plant
+    rclpy.spin_once(node, timeout_sec=0.05)
+print('matched', flush=True)
+sys.stdin.readline()  # the recorder is stopped now
+
+def spin(seconds, data=None):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if data is not None:
+            pub.publish(Int64MultiArray(data=data))
+        rclpy.spin_once(node, timeout_sec=0.05)
+
+def until_held(data=None):
+    """until the plant's step has not moved for 2 s"""
+    seen['at'] = time.monotonic()
+    while seen['step'] < 0 or time.monotonic() - seen['at'] < 2.0:
+        spin(0.1, data)
+    return seen['step']
+
+held = until_held()
+print('held', held, flush=True)
+spin(3.0, [10**9, run + 1])  # "everything recorded", of another run
+print('foreign', seen['step'], flush=True)
+own = held + 500  # of this run: the plant goes on until it is 1000 steps ahead again
+print('own', until_held([own, run]), own, flush=True)
+'''
+
+
+def test_another_runs_progress_does_not_release_a_held_plant(tmp_path: Path) -> None:
+    """The recorder is stopped, so the plant holds back (lockstep flow control); a process on
+    the run's domain then publishes /recorder/progress saying everything is recorded, under
+    another run identity: the plant stays where it is. The same progress under the run's own
+    identity releases it (the forger is heard), and once the recorder goes on the run ends 0."""
+    import yaml
+
+    rundir = tmp_path / 'run'
+    # a stopped recorder is named after STOPPED_MIN_S + plant.effort_timeout: room for the probe
+    proc = start_run(rundir, '--set', 'plant.effort_timeout=30', duration=20.0)
+    forger = None
+    try:
+        wait_running(rundir)
+        pids = run_pids(rundir)
+        params = yaml.safe_load((rundir / 'logs' / 'graph_params.yaml').read_text())
+        run_id = int(params['/**']['ros__parameters']['graph.run_id'])
+        environ = Path(f'/proc/{pids["plant"]}/environ').read_bytes().split(b'\0')
+        plant_env = dict(e.decode().split('=', 1) for e in environ if b'=' in e)
+        forger = subprocess.Popen([sys.executable, '-c', _PROGRESS_FORGER, str(run_id)],
+                                  cwd=ROOT, text=True, env=plant_env, stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  start_new_session=True)
+        assert forger.stdout is not None and forger.stdin is not None
+        assert forger.stdout.readline().strip() == 'matched', forger.communicate()[1]
+        os.killpg(os.getpgid(pids['recorder']), signal.SIGSTOP)
+        forger.stdin.write('go\n')
+        forger.stdin.flush()
+        out, ferr = forger.communicate(timeout=60.0)
+        os.killpg(os.getpgid(pids['recorder']), signal.SIGCONT)
+        code, err, _ = finish(proc, timeout=180.0)
+    finally:
+        if forger is not None and forger.poll() is None:
+            os.killpg(forger.pid, signal.SIGKILL)
+            forger.communicate()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    words = dict((line.split()[0], line.split()[1:]) for line in out.splitlines())
+    assert {'held', 'foreign', 'own'} <= words.keys(), (out, ferr)
+    held, foreign = int(words['held'][0]), int(words['foreign'][0])
+    own_step, own = int(words['own'][0]), int(words['own'][1])
+    assert foreign == held, f'released by another run\'s progress: step {held} -> {foreign}'
+    assert own_step > held + 1000, f'the run\'s own progress ({own}) did not release the plant'
+    assert code == 0, err
+    assert_no_leftovers(rundir)
+    assert 'of another run' in (rundir / 'logs' / 'plant.log').read_text()
+    msgs = check_readable(rundir / 'bag')
+    assert len(msgs['/joint_states']) == 20000

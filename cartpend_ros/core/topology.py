@@ -38,7 +38,7 @@ W_HAT = 'w_hat_*'  # placeholder label: w_hat_1 ... w_hat_n
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 CLOCK = 'rosgraph_msgs/msg/Clock'
 STRING = 'std_msgs/msg/String'
-INT64 = 'std_msgs/msg/Int64'
+INT64_ARRAY = 'std_msgs/msg/Int64MultiArray'
 
 FIELDS = ('position', 'velocity', 'effort')
 
@@ -221,8 +221,9 @@ EXPERIMENT = Topic('/experiment', STRING, None, ('recorder',), (), 'bag',
                    'the resolved experiment (YAML), the bag\'s first message')
 READY = Topic('/graph/ready', STRING, LATCHED_QOS, _GRAPH_NODES, ('plant',), 'control',
               'readiness handshake: a node\'s name once its endpoints have matched')
-PROGRESS = Topic('/recorder/progress', INT64, LATCHED_QOS, ('recorder',), ('plant',),
-                 'control', 'steps fully recorded (lockstep flow control)')
+PROGRESS = Topic('/recorder/progress', INT64_ARRAY, LATCHED_QOS, ('recorder',), ('plant',),
+                 'control', '[steps fully recorded, run] (lockstep flow control; run: the '
+                 'run\'s identity)')
 
 TOPICS: tuple[Topic, ...] = (JOINT_STATES, CLOCK_TOPIC, REFERENCE, EFFORT_CMD, EFFORT,
                              ATTACK_SIGNAL, ISMC_STATE, PLANT_STATUS, EXPERIMENT, READY,

@@ -11,6 +11,9 @@ Realtime: a steady-clock timer at 1/dt integrates with the latest effort held; t
 publishing ``/joint_states`` k to receiving ``/effort`` k, and every late or missing command,
 are measured and published per step on ``/plant/status``; after ``plant.missed_limit`` misses
 in a row the safe action (zero force or hold) is applied and flagged.
+
+Only readiness and recorder progress of its own run (``graph.run_id``) count: a
+``/recorder/progress`` of another run (``[recorded, run]``) never releases a held plant.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from collections.abc import Sequence
 
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from std_msgs.msg import Int64, String
+from std_msgs.msg import Int64MultiArray, String
 
 from cartpend_ros.core import topology
 from cartpend_ros.core.runtime import PlantSim
@@ -84,6 +87,7 @@ class PlantNode(GraphNode):
         self.recorded = 0
         self.held_back = False
         self.last_progress = time.monotonic()
+        self.foreign_progress = 0  # /recorder/progress messages of another run, ignored
         self.t_first = time.monotonic()
         self.progress_sub = self.subscription(topology.PROGRESS, self.on_progress, raw=False)
         # Warm the compiled integrator up on a throwaway copy: the first step must not count
@@ -168,9 +172,16 @@ class PlantNode(GraphNode):
             return
         self.publish_step()
 
-    def on_progress(self, msg: Int64) -> None:
-        """The recorder's progress: steps fully recorded. Flow control for lockstep."""
-        self.recorded = int(msg.data)
+    def on_progress(self, msg: Int64MultiArray) -> None:
+        """The recorder's progress, [steps fully recorded, run]: flow control for lockstep.
+        Progress of another run (an orphan recorder's latched one, a forged one) is ignored."""
+        if len(msg.data) != 2 or int(msg.data[1]) != self.run_id:
+            self.foreign_progress += 1
+            if self.foreign_progress == 1:
+                self.get_logger().warning(f'ignoring {self.progress_sub.topic_name} of another '
+                                          f'run: {list(msg.data)}')
+            return
+        self.recorded = int(msg.data[0])
         self.last_progress = time.monotonic()
         if self.held_back and self.k - self.recorded <= RECORDER_LAG_MAX // 2:
             self.held_back = False

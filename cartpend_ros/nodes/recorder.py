@@ -16,7 +16,8 @@ loop's SCHED_FIFO threads and must keep up with what they leave it (docs/faults.
 signals, and data in flight", has the measurements).
 
 Only the statuses of its own run (``graph.run_id``, the ``run`` label) are recorded and
-obeyed: a ``done`` of another run (an orphan's latched status, a forged one) is dropped.
+obeyed: a ``done`` of another run (an orphan's latched status, a forged one) is dropped. Its
+progress on ``/recorder/progress`` carries the same identity, ``[recorded, run]``.
 
 When the plant announces ``done``, the recorder waits until every per-step topic holds one
 message per step (or a grace period passes), closes the bag, reports the check and exits.
@@ -35,7 +36,7 @@ from typing import Any
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from std_msgs.msg import Int64
+from std_msgs.msg import Int64MultiArray
 
 from cartpend_ros.core import topology
 from cartpend_ros.core.errors import InputError
@@ -119,7 +120,7 @@ class RecorderNode(GraphNode):
         for t in recorded:
             sub = self.subscription(t, _never_called, node=self.sink)
             self.subs.append((t.name, sub.handle, message_class(t.type), self.conns[t.name]))
-        self.progress_msg = Int64()
+        self.progress_msg = Int64MultiArray(data=[0, self.run_id])  # [recorded, run]
         self.progress_pub = self.publisher(topology.PROGRESS)
         self.done_at: float | None = None
         self._drained = 0  # messages recorded when on_timer last looked
@@ -160,10 +161,11 @@ class RecorderNode(GraphNode):
         self.publish_progress()
 
     def publish_progress(self) -> None:
-        """Steps fully recorded (the minimum over the per-step topics), for the plant."""
+        """Steps fully recorded (the minimum over the per-step topics) and the run identity,
+        for the plant."""
         done = min((self.counts[t] for t in self.per_step), default=0)
-        if done != self.progress_msg.data:
-            self.progress_msg.data = done
+        if done != self.progress_msg.data[0]:
+            self.progress_msg.data[0] = done
             try:
                 self.progress_pub.publish(self.progress_msg)
             except RCLError:
