@@ -122,14 +122,16 @@ def test_another_runs_status_is_ignored(tmp_path: Path) -> None:
     identity while the run runs."""
     from cartpend_ros.graph import allocate_domain, graph_environment
 
+    # a domain no other run on the machine uses (held: none takes it meanwhile), and in a
+    # private lock directory every other one, so the run can only get that one
+    shared = allocate_domain()
+    domain = shared.domain_id
     locks = tmp_path / 'locks'
     locks.mkdir()
-    held = [allocate_domain(locks, d, d) for d in range(1, 102) if d != 77]
-    # and 77 must be free machine-wide: no other run on it
-    shared = allocate_domain(first=77, last=77)  # held: no other run takes 77 meanwhile
+    held = [allocate_domain(locks, d, d) for d in range(1, 102) if d != domain]
     held.append(shared)
     forger = subprocess.Popen([sys.executable, '-c', _FORGER], cwd=ROOT, text=True,
-                              env=graph_environment(77), stdout=subprocess.PIPE,
+                              env=graph_environment(domain), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, start_new_session=True)
     rundir = tmp_path / 'run'
     try:

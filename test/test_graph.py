@@ -50,6 +50,17 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp / 'install'
 
 
+_LEASES: list[object] = []  # held until pytest exits
+
+
+def _leased_domain() -> int:
+    from cartpend_ros.graph import allocate_domain
+
+    if not _LEASES:
+        _LEASES.append(allocate_domain())
+    return int(_LEASES[0].domain_id)  # type: ignore[attr-defined]
+
+
 def _ros2_run_path(install: Path, exe: str) -> tuple[Path, dict[str, str]]:
     """Resolve ``ros2 run cartpend_ros <exe>`` the way ros2cli does: the ament index gives the
     package prefix, the executable is ``<prefix>/lib/cartpend_ros/<exe>``."""
@@ -63,7 +74,7 @@ def _ros2_run_path(install: Path, exe: str) -> tuple[Path, dict[str, str]]:
     site = prefix / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}' / \
         'site-packages'
     env['PYTHONPATH'] = str(site)
-    env['ROS_DOMAIN_ID'] = str(90 + os.getpid() % 10)
+    env['ROS_DOMAIN_ID'] = str(_leased_domain())  # never a domain another run on the machine uses
     env['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'
     return prefix / 'lib' / 'cartpend_ros' / exe, env
 
