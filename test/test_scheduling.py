@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from cartpend_ros.nodes import common
-from cartpend_ros.nodes.common import CpuLatencyRequest, process_threads
+from cartpend_ros.nodes.realtime import CpuLatencyRequest, process_threads
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith('linux'), reason='Linux only')
 
@@ -56,7 +56,7 @@ def test_cpu_latency_request_that_cannot_be_made_says_why(
 def test_background_lowers_every_thread() -> None:
     got = _child(
         'import json, os, threading, time\n'
-        'from cartpend_ros.nodes.common import set_background, process_threads\n'
+        'from cartpend_ros.nodes.realtime import set_background, process_threads\n'
         'ev = threading.Event(); t = threading.Thread(target=ev.wait); t.start()\n'
         'set_background(10)\n'
         'n = {tid: os.getpriority(os.PRIO_PROCESS, tid) for tid in process_threads()}\n'
@@ -69,7 +69,7 @@ def test_background_lowers_every_thread() -> None:
 def test_realtime_priority_is_applied_to_every_thread_or_refused_with_a_reason() -> None:
     got = _child(
         'import json, os, threading\n'
-        'from cartpend_ros.nodes.common import set_realtime_priority, process_threads\n'
+        'from cartpend_ros.nodes.realtime import set_realtime_priority, process_threads\n'
         'ev = threading.Event(); t = threading.Thread(target=ev.wait); t.start()\n'
         'why = set_realtime_priority(10)\n'
         'pol = [os.sched_getscheduler(tid) for tid in process_threads()]\n'

@@ -35,6 +35,7 @@ The modules, from the bottom up:
 ``build``       defaults, the rules across parameters, the frozen :class:`Experiment`
 ``overrides``   ``NAME`` / ``NAME[i]`` -> value, ``--set NAME=VALUE``
 ``load``        :func:`load_experiment`, :class:`ExperimentTemplate` and the other entry points
+``args``        a node's experiment from its ROS arguments (``--params-file`` ..., ``-p`` ...)
 ``dump``        an experiment as flat values, node parameters, an experiment file
 ``docs``        the parameter table and docs/parameters.md
 ==============  ==================================================================================
@@ -42,10 +43,12 @@ The modules, from the bottom up:
 
 from __future__ import annotations
 
+from cartpend_ros.experiment.args import experiment_from_ros_args, ros_arguments
 from cartpend_ros.experiment.docs import main, parameter_table, render_parameter_docs
 from cartpend_ros.experiment.dump import dump_experiment, node_parameters, to_flat
 from cartpend_ros.experiment.load import (
     ExperimentTemplate,
+    experiment_file_values,
     experiment_from_dict,
     experiment_from_node_parameters,
     experiment_from_text,
@@ -63,8 +66,10 @@ __all__ = [
     'ParamSpec',
     'Scalar',
     'dump_experiment',
+    'experiment_file_values',
     'experiment_from_dict',
     'experiment_from_node_parameters',
+    'experiment_from_ros_args',
     'experiment_from_text',
     'format_float',
     'load_experiment',
@@ -75,5 +80,6 @@ __all__ = [
     'parse_override',
     'rcl_scalar',
     'render_parameter_docs',
+    'ros_arguments',
     'to_flat',
 ]

@@ -77,9 +77,10 @@ def _resolve(section: str, local: str, where: Where) -> ParamSpec:
     raise unknown_parameter(full, where)
 
 
-def file_values(root: YamlNode | None,
-                where: Where) -> dict[str, Scalar | tuple[Scalar, ...]]:
-    """Flat, checked values (dotted name -> value) of a parsed experiment file."""
+def file_values(root: YamlNode | None, where: Where, *, skip: tuple[str, ...] = ()
+                ) -> dict[str, Scalar | tuple[Scalar, ...]]:
+    """Flat, checked values (dotted name -> value) of a parsed experiment file; keys that
+    start with one of ``skip`` (a runtime parameters file's ``graph.``) are left out."""
     if root is None:
         raise where.bare("empty file: an experiment file has at least '/**: ros__parameters:'")
     if not isinstance(root, YamlMap):
@@ -101,6 +102,8 @@ def file_values(root: YamlNode | None,
                 raise where.at(sub.line).bare(
                     f'{key.text}: ros__parameters must be a mapping of parameters')
             for local, node, line in _leaves(params, ''):
+                if skip and local.startswith(skip):
+                    continue
                 here = where.at(line)
                 spec = _resolve(section, local, here)
                 if spec.name in given:

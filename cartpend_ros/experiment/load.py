@@ -22,6 +22,7 @@ from cartpend_ros.experiment.tree import parse_yaml
 
 __all__ = [
     'ExperimentTemplate',
+    'experiment_file_values',
     'experiment_from_dict',
     'experiment_from_node_parameters',
     'experiment_from_text',
@@ -71,6 +72,16 @@ def _read_file(path: str | Path) -> str:
     except UnicodeDecodeError:
         msg = f'{path}: not a UTF-8 text file'
         raise ConfigError(msg) from None
+
+
+def experiment_file_values(path: str | Path, *, skip: tuple[str, ...] = ()
+                           ) -> dict[str, object]:
+    """The values an experiment file gives (dotted name -> checked value; no defaults, no rules
+    across parameters, which a layered file may leave to the others): what
+    ``--params-file path`` contributes to a node's experiment. Keys starting with one of
+    ``skip`` are left out (a runtime parameters file's ``graph.*``)."""
+    where = Where(f'{path}: ')
+    return dict(file_values(parse_yaml(_read_file(path), where), where, skip=skip))
 
 
 def load_experiment(path: str | Path, overrides: Mapping[str, object] | None = None, *,

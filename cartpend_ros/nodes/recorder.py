@@ -36,10 +36,12 @@ from typing import Any
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from std_msgs.msg import Int64MultiArray
+from std_msgs.msg import Int64MultiArray, String
 
 from cartpend_ros.core import topology
 from cartpend_ros.core.errors import InputError
+from cartpend_ros.core.params import Experiment
+from cartpend_ros.nodes.announce import recorded_experiment
 from cartpend_ros.nodes.common import GraphNode, RCLError, message_class, run_node
 from cartpend_ros.nodes.messages import codec, decode_joint_state, raw_stamp_ns
 from cartpend_ros.thirdparty import ChunkedMcapWriter
@@ -73,40 +75,24 @@ class RecorderNode(GraphNode):
 
     def __init__(self, argv: Sequence[str]) -> None:
         super().__init__(topology.RECORDER.name, argv)
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        from rosbags.typesys import Stores, get_typestore
-
-        from cartpend_ros.experiment import dump_experiment
-
-        exp = self.file_experiment or self.exp
+        exp = self.exp
         out = self.exp.recorder.output or (
             f'bags/{datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")}-{exp.name}')
         self.path = Path(out)
         if self.path.exists():
             raise InputError(f'recorder.output: {self.path} exists; refusing to overwrite it')
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.chunk_size = self.exp.recorder.chunk_size
-        typestore = get_typestore(Stores.ROS2_JAZZY)
-        self.writer: Any = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self.writer.set_custom_data('cartpend_ros.version', package_version())
-        self.writer.set_custom_data('cartpend_ros.git_revision', git_revision())
-        self.writer.set_custom_data('cartpend_ros.seed', str(exp.seed))
-        self.writer.set_custom_data('cartpend_ros.experiment', exp.name)
-        self.writer.set_custom_data('cartpend_ros.n_steps', str(self.n_steps))
-        self.writer.open()
-        self.bag = ChunkedMcapWriter(self.writer, self.chunk_size)
+        # The bag is opened once every node has announced what it runs (may_announce).
+        self.writer: Any = None
+        self.bag: Any = None
+        self.recorded_exp: Experiment | None = None
+        self.announcers = {p for p in (*self.graph.peers(), topology.TIME_MASTER)
+                           if p != self.seat.name}
         recorded = self.graph.recorded()
+        self.recorded_topics = recorded
         self.topics = [t.name for t in recorded]
         self.per_step = [t.name for t in self.graph.per_step()]
-        conn = self.writer.add_connection(topology.EXPERIMENT.name, topology.EXPERIMENT.type,
-                                          typestore=typestore)
-        from rclpy.serialization import serialize_message
-        from std_msgs.msg import String
-
-        self.writer.write(conn, 0, serialize_message(String(data=dump_experiment(exp))))
-        self.conns = {t.name: self.writer.add_connection(t.name, t.type, typestore=typestore)
-                      for t in recorded}
-        self.bag.close_chunk()
+        self.conns: dict[str, Any] = {}
         self.counts = dict.fromkeys(self.topics, 0)
         self.status_layout = codec(topology.PLANT_STATUS)
         assert topology.PLANT_STATUS.layout is not None
@@ -116,10 +102,10 @@ class RecorderNode(GraphNode):
         # The data subscriptions live on a node that is never spun (see the module docstring);
         # global --ros-args (remappings) apply to it as to the recorder.
         self.sink = Node('recorder_sink', context=self.context)
-        self.subs: list[tuple[str, Any, Any, Any]] = []  # topic, handle, type, connection
+        self.subs: list[tuple[str, Any, Any]] = []  # topic, handle, type
         for t in recorded:
             sub = self.subscription(t, _never_called, node=self.sink)
-            self.subs.append((t.name, sub.handle, message_class(t.type), self.conns[t.name]))
+            self.subs.append((t.name, sub.handle, message_class(t.type)))
         self.progress_msg = Int64MultiArray(data=[0, self.run_id])  # [recorded, run]
         self.progress_pub = self.publisher(topology.PROGRESS)
         self.done_at: float | None = None
@@ -130,15 +116,61 @@ class RecorderNode(GraphNode):
         self.timer = self.create_timer(0.05, self.on_timer, clock=self.steady)
         self.start_readiness()
 
+    # -- the record is the run (nodes/announce.py) ------------------------------------------
+    def waiting_for(self) -> list[str]:
+        return sorted(self.announcers - set(self.announced))
+
+    def may_announce(self) -> bool:
+        """Open the bag once every node of ours has announced what it runs (they all agree on
+        the shared values: else exit 2, nothing written)."""
+        if self.writer is not None:
+            return True
+        if self.exit_code is not None:
+            return False
+        if not self.announcers <= set(self.announced):
+            self._log_waiting([])
+            return False
+        self.open_bag(recorded_experiment(self.exp, self.announced, self.graph))
+        return True
+
+    def open_bag(self, exp: Experiment) -> None:
+        """Open the bag: the experiment that runs (``/experiment``) in a chunk of its own, then
+        a connection per recorded topic."""
+        from rclpy.serialization import serialize_message
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+
+        from cartpend_ros.experiment import dump_experiment
+
+        self.recorded_exp = exp
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer.set_custom_data('cartpend_ros.version', package_version())
+        writer.set_custom_data('cartpend_ros.git_revision', git_revision())
+        writer.set_custom_data('cartpend_ros.seed', str(exp.seed))
+        writer.set_custom_data('cartpend_ros.experiment', exp.name)
+        writer.set_custom_data('cartpend_ros.n_steps', str(self.n_steps))
+        writer.open()
+        self.writer = writer
+        self.bag = ChunkedMcapWriter(writer, self.chunk_size)
+        conn = writer.add_connection(topology.EXPERIMENT.name, topology.EXPERIMENT.type,
+                                     typestore=typestore)
+        writer.write(conn, 0, serialize_message(String(data=dump_experiment(exp))))
+        self.conns = {t.name: writer.add_connection(t.name, t.type, typestore=typestore)
+                      for t in self.recorded_topics}
+        self.bag.close_chunk()
+
     def drain(self) -> None:
         """Take every message waiting on the data subscriptions and write them, in stamp order
         (ties in the order of :data:`~cartpend_ros.core.topology.TOPICS`), into the bag."""
-        if self.closed:
+        if self.closed or self.writer is None:
             return
         batch: list[tuple[int, int, Any, bytes]] = []
         counts = self.counts
         status = topology.PLANT_STATUS.name
-        for i, (topic, handle, msg_type, conn) in enumerate(self.subs):
+        for i, (topic, handle, msg_type) in enumerate(self.subs):
+            conn = self.conns[topic]
             n = 0
             while (got := handle.take_message(msg_type, True)) is not None:
                 data = got[0]
@@ -207,7 +239,8 @@ class RecorderNode(GraphNode):
                 self.drain()
             finally:
                 self.closed = True
-                self.writer.close()
+                if self.writer is not None:
+                    self.writer.close()
 
     def destroy_node(self) -> None:
         self.sink.destroy_node()
