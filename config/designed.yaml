@@ -87,6 +87,19 @@ plant:
     missed_limit: 50  # -
     # realtime: force applied after missed_limit misses
     safe_action: zero  # zero | hold
+    # actuator saturation: the applied force is clipped to |tau| <= force_limit; 0: none
+    force_limit: 0.0  # N
+    # actuator rate limit: |tau_k - tau_(k-1)| <= rate_limit dt (tau_(-1) = 0); 0: none
+    rate_limit: 0.0  # N/s
+    # transport delay on the actuator path, in control periods: step k applies the command of
+    # step k - delay_steps (0 before)
+    delay_steps: 0  # -
+    # standard deviation of the seeded Gaussian noise added to each channel of the measured
+    # state (x, theta, x_dot, theta_dot)
+    sensor_noise: [0.0, 0.0, 0.0, 0.0]  # m, rad, m/s, rad/s
+    # quantization step of each measured channel, e.g. 2 pi / counts per revolution (after the
+    # noise); 0: none
+    sensor_resolution: [0.0, 0.0, 0.0, 0.0]  # m, rad, m/s, rad/s
 
 ismc_controller:
   ros__parameters:
@@ -123,9 +136,12 @@ ismc_controller:
     compensation: true  # -
     # tau_cmd = T(t) + u (model.md section 2); false: tau_cmd = u
     feedforward: true  # -
-    # fixed: c_2 of (30); adaptive: delta_r_hat of (36)-(37)
+    # fixed: c_2 of (30); adaptive: delta_r_hat of (36) by (37) (Corollary 1 with weight_law
+    # filtered); weight_law gradient always switches with delta_r_hat
     switching: fixed  # fixed | adaptive
-    # filtered: (24); gradient: Corollary 2 (43)-(44)
+    # filtered: (24) with eta, and tau_3 as switching says; gradient: Corollary 2 as a whole:
+    # (43) dW_hat/dt = Phi (L B Psi)^T S, tau_3 of (36) and (44) d delta_r_hat/dt = r |z| (eta,
+    # alpha and switching unused)
     weight_law: filtered  # filtered | gradient
     # beta: sat(z/beta) replaces sign(z); 0 is the paper's sign
     boundary_layer: 0.0  # -
@@ -133,6 +149,16 @@ ismc_controller:
     r: 1.0  # -
     # leakage alpha of (37) (not given by the paper)
     alpha: 0.01  # -
+    # projection: W_hat is kept in the ball ||W_hat|| <= w_bound (scaled back onto it after each
+    # step); 0: none
+    w_bound: 0.0  # N
+    # sigma-modification: -w_leakage Phi W_hat added to dW_hat/dt (a leak towards 0); 0: none
+    w_leakage: 0.0  # 1/s
+    # the actuator limit the controller knows: tau_cmd = sat(T + u), and the integral of (26)
+    # and tau_f of (13) are driven by the saturated command (anti-windup); 0: none
+    force_limit: 0.0  # N
+    # upper bound of delta_r_hat (clipped after each step); 0: none
+    delta_r_max: 0.0  # N
     # trapezoid: model.md section 6 (normative); euler: forward Euler, to study a naive implementation
     discretization: trapezoid  # trapezoid | euler
     # controller activation Psi (model.md section 3)

@@ -68,11 +68,11 @@ def step_messages(exp: Experiment, cols: Mapping[str, np.ndarray], k: int,
     """The messages of step k, in the graph's order, from a simulated run table."""
     t = k * exp.dt_ns
     n = sum(1 for c in cols if c.startswith('w_hat_'))
-    applied = float(cols['effort'][k - 1]) if k else 0.0
+    applied = float(cols['effort_applied'][k - 1]) if k else 0.0
     c = {name: float(v[k]) for name, v in cols.items()}
     out = [
-        ('/joint_states', joint_state(t, JOINTS, (c['x'], c['theta']),
-                                      (c['x_dot'], c['theta_dot']), (applied, 0.0))),
+        ('/joint_states', joint_state(t, JOINTS, (c['x_meas'], c['theta_meas']),
+                                      (c['x_dot_meas'], c['theta_dot_meas']), (applied, 0.0))),
         ('/clock', bytes(TS.serialize_cdr(CLOCK(clock=_stamp(t).stamp),
                                           'rosgraph_msgs/msg/Clock'))),
         ('/reference', joint_state(t, JOINTS, (c['x_ref'], c['theta_ref']),
@@ -87,6 +87,9 @@ def step_messages(exp: Experiment, cols: Mapping[str, np.ndarray], k: int,
         out.append(('/effort_cmd', joint_state(t, ['cart_slider'], effort=(c['effort_cmd'],))))
     out.append(('/ismc/state', joint_state(t, labels, values)))
     out.append(('/effort', joint_state(t, ['cart_slider'], effort=(c['effort'],))))
+    out.append(('/plant/state', joint_state(t, JOINTS, (c['x'], c['theta']),
+                                            (c['x_dot'], c['theta_dot']),
+                                            (c['effort_applied'], c['saturated']))))
     if attacker:
         out.append(('/attack/signal', joint_state(t, ['sigma', 'active'],
                                                   (c['attack'], c['attack_active']))))
@@ -103,7 +106,7 @@ def write_bag(path: Path, exp: Experiment, messages: Sequence[tuple[str, bytes]]
               attacker: bool = True, chunk_size: int = CHUNK, compress: bool = False,
               experiment_name: str | None = None) -> Path:
     """A bag as the recorder writes it; ``messages`` (topic, CDR) in recording order."""
-    topics = ['/joint_states', '/clock', '/reference', '/effort_cmd', '/effort',
+    topics = ['/joint_states', '/clock', '/reference', '/effort_cmd', '/effort', '/plant/state',
               '/attack/signal', '/ismc/state', '/plant/status']
     if not attacker:
         topics = [t for t in topics if t not in ('/effort_cmd', '/attack/signal')]
@@ -200,7 +203,7 @@ def test_table_equals_simulate(bag: Path, paper: tuple[Experiment, dict[str, np.
     assert not data.salvaged
     assert data.warnings == []
     assert data.experiment == exp
-    assert data.n_messages == 1 + 7 * 400 + 5
+    assert data.n_messages == 1 + 8 * 400 + 5
     assert list(data.columns) == list(table_columns(4))
     assert_table_equal(data.columns, cols)
     assert data.columns['t'][123] == (123 * exp.dt_ns) / 1e9
@@ -369,7 +372,7 @@ def test_salvage_truncated_bag(tmp_path: Path, bag: Path, where: str) -> None:
     if closed_data:
         assert rows == full.n_rows
     else:  # every step in the complete chunks but the last few (cut with the chunk after)
-        steps_in_chunks = (expected - 1) // 7
+        steps_in_chunks = (expected - 1) // 8
         assert steps_in_chunks - 3 <= rows <= steps_in_chunks
     assert_table_equal(data.columns, {c: v[:rows] for c, v in full.columns.items()})
 

@@ -199,7 +199,7 @@ class RefController:
         tau2 = tau3 = 0.0
         if c.control in ('ismc', 'smc'):
             tau2 = -float(psi @ self.W) if c.compensation else 0.0
-            gain = self.dr if c.switching == 'adaptive' else c.c2
+            gain = self.dr if (c.switching == 'adaptive' or self.gradient) else c.c2
             beta = c.boundary_layer
             sw = float(np.clip(z / beta, -1, 1)) if beta > 0 else float(np.sign(z))
             tau3 = -c.c1 * z - gain * sw

@@ -59,6 +59,14 @@ VARIANTS: dict[str, tuple[str, dict[str, object]]] = {
                                   'ismc_controller.Phi': (25.0, 40.0),
                                   'ismc_controller.W_hat0': (0.0, 0.1),
                                   'ismc_controller.feedforward': False}),
+    'hardware': ('designed', {'plant.force_limit': 30.0, 'plant.rate_limit': 2000.0,
+                              'plant.delay_steps': 3,
+                              'plant.sensor_noise': (1e-3, 2e-3, 0.0, 0.01),
+                              'plant.sensor_resolution': (1e-4, 0.0, 0.0, 1e-3), 'seed': 4,
+                              'ismc_controller.force_limit': 30.0,
+                              'ismc_controller.w_bound': 0.5, 'ismc_controller.w_leakage': 0.2,
+                              'ismc_controller.delta_r_max': 1.0,
+                              'ismc_controller.weight_law': 'gradient'}),
 }
 
 
@@ -74,27 +82,30 @@ def run_steppers(exp: Experiment, n_steps: int) -> tuple[dict[str, np.ndarray], 
     for k in range(n_steps):
         t_ns = k * exp.dt_ns
         t = t_ns / 1e9
-        # /joint_states k: x_k and the force applied over [t_(k-1), t_k)
+        # /joint_states k: y_k and the force applied over [t_(k-1), t_k)
         x = plant.x.copy()
+        y = plant.measure(k).copy()
         applied[k] = previous
         # controller: /effort_cmd k, /ismc/state k, /reference k (r_k and T(t_k))
-        tau_cmd, T = ctrl.step(k, t, x)
+        tau_cmd, T = ctrl.step(k, t, y)
         r = ctrl.ref.r.copy()
         out = ctrl.out.copy()
         w_hat = ctrl.w_hat.copy()
         ctrl.advance_reference(T)
         # attacker: /effort k and /attack/signal k
-        sigma, active = att.step(k, x, r, tau_cmd)
+        sigma, active = att.step(k, y, r, tau_cmd)
         tau = tau_cmd + sigma
         # plant: integrate over [t_k, t_(k+1)) with tau_tilde_k held
         plant.advance(k, t, tau)
-        previous = tau
+        previous = plant.applied
 
         row = {'t': t, 'effort_cmd': tau_cmd, 'effort': tau, 'attack': sigma,
                'sliding_surface': out[O_S], 'reference_input': T,
                'attack_active': float(active), 'delta_r_hat': out[O_DR],
                'lambda_min_M': out[O_LMIN], 'tau_1': out[O_TAU1], 'tau_2': out[O_TAU2],
-               'tau_3': out[O_TAU3]}
+               'tau_3': out[O_TAU3], 'effort_applied': plant.applied,
+               'saturated': float(plant.saturated)}
+        row.update({f'{c}_meas': v for c, v in zip(STATE_COLUMNS, y, strict=True)})
         row.update(zip(STATE_COLUMNS, x, strict=True))
         row.update(zip(REFERENCE_COLUMNS, r, strict=True))
         row.update({f'w_hat_{i + 1}': w for i, w in enumerate(w_hat)})
@@ -116,7 +127,7 @@ def test_steppers_equal_simulate_bit_for_bit(name: str) -> None:
     for column, values in want.columns.items():
         assert np.array_equal(got[column], values), column
     assert applied[0] == 0.0
-    assert np.array_equal(applied[1:], want.columns['effort'][:-1])
+    assert np.array_equal(applied[1:], want.columns['effort_applied'][:-1])
 
 
 def test_variants_exercise_what_they_name() -> None:

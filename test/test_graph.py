@@ -166,3 +166,26 @@ def test_realtime_mode_records_latency_and_missed_steps(tmp_path: Path) -> None:
         assert ('realtime: SCHED_FIFO priority 50 on' in text
                 or 'SCHED_FIFO 50 refused' in text), (node, text)
     assert 'realtime: background, nice 10' in (logs / 'recorder.log').read_text()
+
+
+def test_graph_with_the_hardware_and_the_controller_options_equals_simulate(
+        tmp_path: Path) -> None:
+    """Issue 14: sensor noise and quantization, saturation, rate limit and delay on the plant,
+    and every bounding option of the controller, through the real graph, bit for bit."""
+    exp = load_experiment(REPO / 'config' / 'designed.yaml', {
+        'duration': 1.5, 'seed': 11,
+        'plant.force_limit': 6.0, 'plant.rate_limit': 3000.0, 'plant.delay_steps': 4,
+        'plant.sensor_noise': [2e-3, 1e-3, 0.02, 0.0],
+        'plant.sensor_resolution': [1e-4, 2 * 3.141592653589793 / 4096, 0.0, 0.0],
+        'ismc_controller.force_limit': 6.0, 'ismc_controller.w_bound': 0.3,
+        'ismc_controller.w_leakage': 0.1, 'ismc_controller.switching': 'adaptive',
+        'ismc_controller.delta_r_max': 0.5, 'ismc_controller.r': 20.0,
+        'fdi_attacker.attack.type': 'bias', 'fdi_attacker.attack.magnitude': 4.0,
+        'fdi_attacker.attack.start': 0.5}, name='hardware')
+    graph = _graph_table(exp, tmp_path / 'hw')
+    offline = simulate(exp).columns
+    assert np.any(offline['saturated'] != 0.0)
+    assert not np.array_equal(offline['x_meas'], offline['x'])
+    differ = [name for name, col in offline.items()
+              if not np.array_equal(graph[name], col, equal_nan=True)]
+    assert not differ, differ

@@ -65,3 +65,128 @@ def test_sliding_gain_is_l_times_b() -> None:
         lb, scale = sliding_gain(robot, L)
         assert lb == pytest.approx(float(np.asarray(L) @ B), rel=1e-12)
         assert scale >= abs(lb)
+
+
+# --------------------------------------------------------------------------------------------
+# Corollary 2 as one choice (item 5)
+
+CONFIG = REPO / 'config'
+
+
+def sim(config: str, overrides: dict[str, object], duration: float = 2.0) -> dict[str, np.ndarray]:
+    from cartpend_ros.core.loop import simulate
+    from cartpend_ros.experiment import load_experiment
+
+    res = simulate(load_experiment(CONFIG / f'{config}.yaml', {'duration': duration,
+                                                                **overrides}))
+    assert not res.failed, res.message
+    return res.columns
+
+
+def test_gradient_law_is_the_whole_of_corollary_2() -> None:
+    """weight_law gradient alone gives (43), tau_3 of (36) and (44): delta_r_hat grows and
+    replaces c_2, whatever switching says."""
+    alone = sim('paper', {'ismc_controller.weight_law': 'gradient'})
+    both = sim('paper', {'ismc_controller.weight_law': 'gradient',
+                         'ismc_controller.switching': 'adaptive'})
+    for c in alone:
+        assert np.array_equal(alone[c], both[c]), c
+    dr = alone['delta_r_hat']
+    assert dr[0] == 0.0 and dr[-1] > 0.0 and np.all(np.diff(dr) >= 0.0)  # (44): r |z| >= 0
+    _, B = error_system(RobotParams())
+    z = float(np.array([4.635, 2.684, 0.271, 0.099]) @ B) * alone['sliding_surface']
+    np.testing.assert_allclose(alone['tau_3'], -0.25 * z - dr * np.sign(z), rtol=1e-9,
+                               atol=1e-12)  # (36) with delta_r_hat in place of c_2
+
+
+def test_paper_preset_keeps_fixed_switching_and_the_filtered_law() -> None:
+    cols = sim('paper', {})
+    _, B = error_system(RobotParams())
+    z = float(np.array([4.635, 2.684, 0.271, 0.099]) @ B) * cols['sliding_surface']
+    np.testing.assert_allclose(cols['tau_3'], -0.25 * z - 1.7 * np.sign(z), rtol=1e-9,
+                               atol=1e-12)  # (30) with c_2
+
+
+# --------------------------------------------------------------------------------------------
+# The actuator and the sensors (item 1)
+
+def test_hardware_off_passes_everything_through() -> None:
+    cols = sim('paper', {})
+    assert np.array_equal(cols['effort_applied'], cols['effort'])
+    assert np.all(cols['saturated'] == 0.0)
+    for s in ('x', 'theta', 'x_dot', 'theta_dot'):
+        assert np.array_equal(cols[f'{s}_meas'], cols[s])
+
+
+def test_delay_applies_the_command_of_d_steps_before() -> None:
+    cols = sim('designed', {'plant.delay_steps': 7})
+    applied, tau = cols['effort_applied'], cols['effort']
+    assert np.all(applied[:7] == 0.0)
+    assert np.array_equal(applied[7:], tau[:-7])
+
+
+def test_saturation_and_rate_limit_hold_at_every_step() -> None:
+    F, R, dt = 3.0, 400.0, 0.001
+    cols = sim('designed', {'plant.force_limit': F, 'plant.rate_limit': R,
+                            'plant.delay_steps': 2, 'fdi_attacker.attack.type': 'bias',
+                            'fdi_attacker.attack.magnitude': 8.0,
+                            'fdi_attacker.attack.start': 1.0})
+    applied, tau = cols['effort_applied'], cols['effort']
+    assert np.all(np.abs(applied) <= F)
+    steps = np.diff(np.concatenate([[0.0], applied]))
+    assert np.all(np.abs(steps) <= R * dt * (1 + 1e-12))
+    delayed = np.concatenate([[0.0, 0.0], tau[:-2]])
+    np.testing.assert_array_equal(cols['saturated'], (np.abs(delayed) > F).astype(float))
+    assert 0.2 < np.mean(cols['saturated']) < 1.0  # the bias saturates it for a while
+    free = sim('designed', {'plant.force_limit': 1e9, 'fdi_attacker.attack.type': 'bias',
+                            'fdi_attacker.attack.magnitude': 8.0,
+                            'fdi_attacker.attack.start': 1.0})
+    assert np.array_equal(free['effort_applied'], free['effort'])
+
+
+def test_sensor_noise_is_seeded_per_channel_and_quantized() -> None:
+    noise = (1e-3, 0.0, 2e-2, 5e-3)
+    over = {'plant.sensor_noise': noise, 'seed': 5}
+    a = sim('designed', over, 4.0)
+    b = sim('designed', over, 4.0)
+    for c in a:
+        assert np.array_equal(a[c], b[c]), c
+    other = sim('designed', {**over, 'seed': 6}, 4.0)
+    assert not np.array_equal(a['x_meas'], other['x_meas'])
+    for s, std in zip(('x', 'theta', 'x_dot', 'theta_dot'), noise, strict=True):
+        d = a[f'{s}_meas'] - a[s]
+        if std == 0.0:
+            assert np.all(d == 0.0)
+        else:
+            assert abs(np.std(d) / std - 1.0) < 0.1  # 4,000 draws
+            assert abs(np.mean(d)) < 5 * std / np.sqrt(d.size)
+    q = (1e-3, 2 * np.pi / 4096, 0.0, 0.0)
+    c = sim('designed', {'plant.sensor_resolution': q})
+    for s, step in zip(('x', 'theta'), q[:2], strict=True):
+        counts = c[f'{s}_meas'] / step
+        np.testing.assert_allclose(counts, np.rint(counts), atol=1e-6)
+        assert np.all(np.abs(c[f'{s}_meas'] - c[s]) <= step / 2 * (1 + 1e-9))
+    assert np.array_equal(c['x_dot_meas'], c['x_dot'])
+    # the plant runs on the true state: the measured one feeds the controller only
+    assert not np.array_equal(c['x'], sim('designed', {})['x'])
+
+
+def test_saturation_share_is_a_metric_of_the_table_and_of_the_stream() -> None:
+    from cartpend_ros.analysis.metrics import compute_metrics
+    from cartpend_ros.core.loop import simulate_batch
+    from cartpend_ros.core.metric_rules import first_settled_row
+    from cartpend_ros.experiment import load_experiment
+    from cartpend_ros.sweep.streamed import streamed_metrics
+
+    exp = load_experiment(CONFIG / 'designed.yaml', {
+        'duration': 2.0, 'plant.force_limit': 3.0, 'fdi_attacker.attack.type': 'bias',
+        'fdi_attacker.attack.magnitude': 8.0, 'fdi_attacker.attack.start': 1.0})
+    res = simulate_batch([exp], settle_times=[1.0])[0]
+    table = compute_metrics(res.columns, exp, settle_time=1.0)
+    assert table['saturation_share'] == pytest.approx(np.mean(res.columns['saturated']))
+    assert 0.0 < table['saturation_share'] < 1.0
+    assert res.sums is not None
+    k_settle = first_settled_row(res.n_steps, exp.dt_ns, exp.dt, 1.0)
+    stream = streamed_metrics(res.sums, exp, res.n_steps, 1.0, k_settle, with_lambda=True)
+    assert stream is not None
+    assert stream['saturation_share'] == table['saturation_share']

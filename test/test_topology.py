@@ -43,7 +43,7 @@ def test_readiness_counts_equal_the_hand_set_ones_for_every_subset(a, r, s) -> N
 def test_the_recorder_records_every_topic_with_a_publisher(a, r, s) -> None:
     g = Graph.of(attacker=a, recorder=r, supervised=s)
     names = [t.name for t in g.recorded()]
-    want = ['/joint_states', '/clock', '/reference', '/effort_cmd', '/effort',
+    want = ['/joint_states', '/clock', '/reference', '/effort_cmd', '/effort', '/plant/state',
             '/attack/signal', '/ismc/state', '/plant/status']
     if not a:
         want = [t for t in want if t not in ('/effort_cmd', '/attack/signal')]
@@ -71,7 +71,9 @@ def test_every_table_column_has_one_source(n, attacker) -> None:
     assert set(sources) | set(absent) == set(table_columns(n)[1:])  # t is k dt
     assert not set(sources) & set(absent)
     src = {c: (t.name, col.field, col.name) for c, (t, col) in sources.items()}
-    assert src['x'] == ('/joint_states', 'position', 'cart_slider')
+    assert src['x'] == ('/plant/state', 'position', 'cart_slider')
+    assert src['x_meas'] == ('/joint_states', 'position', 'cart_slider')
+    assert src['saturated'] == ('/plant/state', 'effort', 'pendulum_joint')
     assert src['theta_dot_ref'] == ('/reference', 'velocity', 'pendulum_joint')
     assert src[f'w_hat_{n}'] == ('/ismc/state', 'position', f'w_hat_{n}')
     if attacker:

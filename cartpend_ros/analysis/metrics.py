@@ -89,6 +89,8 @@ def _metric_docs() -> dict[str, tuple[str, str]]:
         'sigma_est_rms_err_settled': ('N', 'RMS of sigma_hat - sigma after settle_time'),
         'sigma_est_rel_rms_err_settled': ('-', 'relative RMS estimate error after settle_time'),
         'attack_active_share': ('-', 'fraction of rows with the attack window open'),
+        'saturation_share': ('-', 'fraction of rows with the actuator in saturation '
+                             '(plant.force_limit)'),
         'delta_r_hat_final': ('N', 'adaptive switching gain at the last row'),
         'lambda_min_M_min': ('-', 'min of lambda_min(M_k)'),
         'lambda_min_M_mean': ('-', 'mean of lambda_min(M_k)'),
@@ -327,6 +329,8 @@ def compute_metrics(columns: Mapping[str, np.ndarray], exp: Experiment, *,
 
     m['attack_active_share'] = (float(np.mean(col['attack_active'] != 0.0))
                                 if 'attack_active' in col else NAN)
+    m['saturation_share'] = (float(np.mean(col['saturated'] != 0.0))
+                             if 'saturated' in col else NAN)
     m['delta_r_hat_final'] = float(col['delta_r_hat'][-1]) if 'delta_r_hat' in col else NAN
     for i in range(1, n_w + 1):
         m[f'{w_hat_name(i)}_final'] = float(col[w_hat_name(i)][-1])

@@ -26,6 +26,9 @@ SIM_EXTRA_COLUMNS: tuple[str, ...] = (
     'delta_r_hat',  # adaptive switching gain of (36)-(37), N
     'lambda_min_M',  # smallest eigenvalue of M_k of (17)
     'tau_1', 'tau_2', 'tau_3',  # the three terms of u_k (25), N
+    'effort_applied',  # the force the actuator applied over [t_k, t_k + dt], N
+    'saturated',  # 1 when the actuator's force limit clipped the command of step k
+    'x_meas', 'theta_meas', 'x_dot_meas', 'theta_dot_meas',  # y_k, what the sensors measured
 )
 """Columns after the weights that the loop (and the graph's bag) always has."""
 
@@ -69,4 +72,7 @@ EXTRA_LAMBDA_MIN = SIM_EXTRA_COLUMNS.index('lambda_min_M')
 EXTRA_TAU_1 = SIM_EXTRA_COLUMNS.index('tau_1')
 EXTRA_TAU_2 = SIM_EXTRA_COLUMNS.index('tau_2')
 EXTRA_TAU_3 = SIM_EXTRA_COLUMNS.index('tau_3')
+EXTRA_EFFORT_APPLIED = SIM_EXTRA_COLUMNS.index('effort_applied')
+EXTRA_SATURATED = SIM_EXTRA_COLUMNS.index('saturated')
+EXTRA_MEASURED = tuple(SIM_EXTRA_COLUMNS.index(f'{c}_meas') for c in STATE_COLUMNS)
 N_EXTRA = len(SIM_EXTRA_COLUMNS)

@@ -17,7 +17,14 @@ numbering):
   A e_f - B tau_f);
 - adaptive law (24): dW_hat/dt = -Phi (eta (M W_hat - N) - (L B Psi)^T S); Corollary 2 (43):
   the same with eta = 0; switching gain (37): d delta_r_hat/dt = r (|z| - alpha delta_r_hat),
-  (44): alpha = 0.
+  (44): alpha = 0. Corollary 2 is one choice (``weight_law: gradient``): (43), tau_3 of (36)
+  and (44) together.
+
+Options that bound the loop under saturation and long attacks (not in the paper; 0 = off, the
+paper's law): ``w_leakage`` sigma adds -sigma Phi W_hat to dW_hat/dt (in the implicit step);
+``w_bound`` projects W_hat onto the ball ||W_hat|| <= w_bound after each step; ``delta_r_max``
+clips delta_r_hat; ``force_limit`` F saturates tau_cmd to [-F, F] (:func:`command_lane`) and
+conditions the integral of (26) and tau_f on the saturated command (anti-windup).
 
 The discretization (model.md section 6, normative) is Tustin for the e and Psi filters, the
 exact hold for tau_f, and the trapezoid rule for I, M, N, W_hat and delta_r_hat (the last two
@@ -55,7 +62,8 @@ F64 = NDArray[np.float64]
 # Controller parameter vector (cp) layout.
 P_L, P_C, P_A, P_B, P_ABC, P_KEQ, P_KLQR = 0, 4, 8, 24, 28, 44, 48
 (P_LB, P_C1, P_C2, P_XI, P_CHI, P_ETA, P_BETA, P_R, P_ALPHA, P_CTRL, P_COMP, P_FF, P_ADAPT,
- P_EULER, P_DT, P_BTB, P_N, P_RHO, P_TA, P_TB, P_PHI) = range(53, 74)
+ P_EULER, P_DT, P_BTB, P_N, P_RHO, P_TA, P_TB, P_WBOUND, P_LEAK, P_FLIM, P_DRMAX,
+ P_PHI) = range(53, 78)
 
 # Control laws (the slot P_CTRL), codes in the order of params.CONTROLS.
 CTRL_ISMC, CTRL_SF, CTRL_LQR, CTRL_SMC = (CONTROLS.index(c) for c in
@@ -71,8 +79,8 @@ feature count and the variant flags): the lanes of one call must agree on them, 
 # BLK_FW f_(k-1) the right side of (24) (n), BLK_W W_hat (n), BLK_FN F^N_(k-1) (n), BLK_M M
 # (n x n, row-major), BLK_FM F^M_(k-1) (n x n); :func:`state_block` says where each begins.
 S_EPREV, S_EF, S_E0, S_TAUF, S_I = 0, 4, 8, 12, 13
-S_DR, S_UPREV, S_GPREV, S_K, S_LAM, S_Q = 17, 18, 19, 20, 21, 22
-S_TAIL = 23
+S_DR, S_UPREV, S_GPREV, S_K, S_LAM, S_Q, S_DEF = 17, 18, 19, 20, 21, 22, 23
+S_TAIL = 24
 BLK_PSI_PREV, BLK_PSIF, BLK_N, BLK_FW, BLK_W, BLK_FN, BLK_M, BLK_FM = range(8)
 
 # Output vector layout.
@@ -140,7 +148,7 @@ def pack_controller(exp: Experiment) -> ControllerSetup:
         cp[P_KLQR:P_KLQR + 5] = lqr_integral(A, B, c.lqr_Q, c.lqr_R).K
     cp[P_COMP] = 1.0 if c.compensation else 0.0
     cp[P_FF] = 1.0 if c.feedforward else 0.0
-    cp[P_ADAPT] = 1.0 if c.switching == 'adaptive' else 0.0
+    cp[P_ADAPT] = 1.0 if (c.switching == 'adaptive' or gradient) else 0.0  # (36) in Cor. 2
     cp[P_EULER] = 1.0 if c.discretization == 'euler' else 0.0
     cp[P_DT] = dt
     cp[P_BTB] = float(B @ B)
@@ -148,6 +156,10 @@ def pack_controller(exp: Experiment) -> ControllerSetup:
     cp[P_RHO] = np.exp(-dt / c.xi)
     cp[P_TA] = (1.0 - h) / (1.0 + h)
     cp[P_TB] = h / (1.0 + h)
+    cp[P_WBOUND] = c.w_bound
+    cp[P_LEAK] = c.w_leakage
+    cp[P_FLIM] = c.force_limit
+    cp[P_DRMAX] = c.delta_r_max
     cp[P_PHI:P_PHI + n] = c.Phi
     cs0 = np.zeros(state_size(n))
     w_hat_view(cs0, n)[:] = c.W_hat0
@@ -242,6 +254,8 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
                         SC[c_S, b] += CP[P_ABC + 4 * i + j, b] * CS[S_EPREV + j, b]
                 for b in range(nb):
                     CS[S_I + i, b] += CP[P_DT, b] * SC[c_S, b]
+                    if CP[P_FLIM, b] > 0.0:  # anti-windup: the deficit of u_(k-1), held
+                        CS[S_I + i, b] += CP[P_DT, b] * CP[P_B + i, b] * CS[S_DEF, b]
             for b in range(nb):
                 CS[S_Q, b] += CP[P_DT, b] * CS[S_EPREV, b]
         else:
@@ -265,6 +279,8 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
                         SC[c_S, b] += CP[P_ABC + 4 * i + j, b] * (CS[S_EPREV + j, b] + E[j, b])
                 for b in range(nb):
                     CS[S_I + i, b] += 0.5 * CP[P_DT, b] * SC[c_S, b]
+                    if CP[P_FLIM, b] > 0.0:  # anti-windup: the deficit of u_(k-1), held
+                        CS[S_I + i, b] += CP[P_DT, b] * CP[P_B + i, b] * CS[S_DEF, b]
             for b in range(nb):
                 CS[S_Q, b] += 0.5 * CP[P_DT, b] * (CS[S_EPREV, b] + E[0, b])
         # --- auxiliaries (17)-(18) ---
@@ -350,7 +366,8 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
                         SC[c_A + i * n + j, b] = (0.5 * CP[P_DT, b] * CP[P_ETA, b]
                                                   * CP[P_PHI + i, b] * CS[o_M + i * n + j, b])
                 for b in range(nb):
-                    SC[c_A + i * n + i, b] += 1.0
+                    SC[c_A + i * n + i, b] += 1.0 + (0.5 * CP[P_DT, b] * CP[P_LEAK, b]
+                                                     * CP[P_PHI + i, b])
             # Gaussian elimination without pivoting: A = I + dt/2 eta Phi M is Phi times the
             # positive definite Phi^-1 + dt/2 eta M, for which it is stable (and with eta = 0,
             # A = I and W = rhs exactly).
@@ -375,6 +392,7 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
                 z = CP[P_LB, b] * SC[c_S, b]
                 CS[S_DR, b] = ((CS[S_DR, b] + hd * (CS[S_GPREV, b] + CP[P_R, b] * abs(z)))
                                / (1.0 + hd * CP[P_R, b] * CP[P_ALPHA, b]))
+        _bound_estimates(CP, CS, SC[c_low], o_W, n)
 
     # right sides at step k, kept for the next trapezoid step
     for i in range(n):
@@ -387,6 +405,8 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
             phi = CP[P_PHI + i, b]
             CS[o_fw + i, b] = -phi * (CP[P_ETA, b] * (SC[c_rhs + i, b] - CS[o_N + i, b])
                                       - CP[P_LB, b] * SC[c_psi + i, b] * SC[c_S, b])
+            if CP[P_LEAK, b] > 0.0:  # sigma-modification
+                CS[o_fw + i, b] -= phi * CP[P_LEAK, b] * CS[o_W + i, b]
     for b in range(nb):
         z = CP[P_LB, b] * SC[c_S, b]
         CS[S_GPREV, b] = CP[P_R, b] * (abs(z) - CP[P_ALPHA, b] * CS[S_DR, b])
@@ -456,6 +476,49 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
     else:
         for b in range(nb):
             OUT[O_LMIN, b] = np.nan
+
+
+@njit(cache=True)
+def _bound_estimates(CP: F64, CS: F64, R: F64, o_W: int, n: int) -> None:
+    """The options that bound the estimates after their step: W_hat projected onto the ball
+    ||W_hat|| <= w_bound, delta_r_hat clipped to delta_r_max (0: off); ``R`` a scratch row."""
+    nb = CS.shape[1]
+    for b in range(nb):
+        R[b] = 0.0
+    for i in range(n):
+        for b in range(nb):
+            R[b] += CS[o_W + i, b] * CS[o_W + i, b]
+    for b in range(nb):
+        wb = CP[P_WBOUND, b]
+        if wb > 0.0 and R[b] > wb * wb:
+            f = wb / np.sqrt(R[b])
+            for i in range(n):
+                CS[o_W + i, b] *= f
+        dm = CP[P_DRMAX, b]
+        if dm > 0.0 and CS[S_DR, b] > dm:
+            CS[S_DR, b] = dm
+
+
+@njit(cache=True)
+def command_lane(b: int, T: float, CP: F64, CS: F64, OUT: F64) -> float:
+    """tau_cmd of lane ``b`` after :func:`controller_lanes`: T + u_k (feed-forward) or u_k; with
+    a known force limit F > 0, sat(.) to [-F, F], and the saturated command in error
+    coordinates is what tau_f filters and the integral of (26) is conditioned on from the next
+    step (anti-windup: I gets dt B (u_sat - u) per step, so that S does not integrate the force
+    the actuator cannot deliver)."""
+    u = OUT[O_U, b]
+    ff = CP[P_FF, b] != 0.0
+    cmd = (T + u) if ff else u
+    f = CP[P_FLIM, b]
+    if f > 0.0:
+        if cmd > f or cmd < -f:
+            cmd = f if cmd > f else -f
+            usat = (cmd - T) if ff else cmd
+        else:
+            usat = u
+        CS[S_DEF, b] = usat - u
+        CS[S_UPREV, b] = usat
+    return float(cmd)
 
 
 @njit(cache=True)

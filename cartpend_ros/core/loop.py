@@ -13,11 +13,13 @@ is :func:`simulate_batch` of one (one lane).
 
 Per step k (t_k = k dt_ns / 1e9, from the integer step):
 
-1. e_k = x_k - r_k (plant state minus reference-model state);
+1. the sensors measure y_k of the plant state x_k (:mod:`~cartpend_ros.core.hardware`; y_k =
+   x_k by default); e_k = y_k - r_k (measured state minus reference-model state);
 2. the controller advances to t_k and computes u_k; tau_cmd = T(t_k) + u_k (feed-forward);
-3. the attacker computes sigma_k from e_k; the plant receives tau_tilde = tau_cmd + sigma_k;
-4. the plant integrates over [t_k, t_k + dt] with RK4, tau_tilde and omega_k held; the
-   reference model advances the same way with T(t_k) held (one RK4 step, on both sides).
+3. the attacker computes sigma_k from e_k; the plant receives tau_tilde = tau_cmd + sigma_k,
+   and its actuator applies tau_k (delay, saturation, rate limit; tau_tilde by default);
+4. the plant integrates over [t_k, t_k + dt] with RK4, tau_k and omega_k held (omega from the
+   true state); the reference model advances the same way with T(t_k) held.
 """
 
 from __future__ import annotations
@@ -48,8 +50,11 @@ from cartpend_ros.core.columns import (
     COL_W_HAT,
     EXTRA_ATTACK_ACTIVE,
     EXTRA_DELTA_R_HAT,
+    EXTRA_EFFORT_APPLIED,
     EXTRA_LAMBDA_MIN,
+    EXTRA_MEASURED,
     EXTRA_REFERENCE_INPUT,
+    EXTRA_SATURATED,
     EXTRA_TAU_1,
     EXTRA_TAU_2,
     EXTRA_TAU_3,
@@ -57,6 +62,15 @@ from cartpend_ros.core.columns import (
     table_columns,
 )
 from cartpend_ros.core.eigen import jacobi_scratch_size
+from cartpend_ros.core.hardware import (
+    H_ACT,
+    H_SENSE,
+    H_STRUCTURAL,
+    actuator_force,
+    pack_hardware,
+    sensor_noise,
+    sensor_reading,
+)
 from cartpend_ros.core.ismc import (
     BLK_W,
     N_OUT,
@@ -66,11 +80,10 @@ from cartpend_ros.core.ismc import (
     O_TAU1,
     O_TAU2,
     O_TAU3,
-    O_U,
-    P_FF,
     P_N,
     P_STRUCTURAL,
     SC_PSI,
+    command_lane,
     controller_lanes,
     lane_scratch_rows,
     pack_controller,
@@ -125,7 +138,7 @@ LANES = 32  # experiments a thread steps together (controller_lanes vectorizes a
 
 # Where the loop finds a recorded column: the time, a row of the plant state X or of the
 # reference state R, of the controller's outputs or state, or one of its per-lane arrays.
-K_T, K_X, K_R, K_OUT, K_CS, K_CMD, K_TAU, K_SIG, K_TT, K_ACT = range(10)
+K_T, K_X, K_R, K_OUT, K_CS, K_CMD, K_TAU, K_SIG, K_TT, K_ACT, K_Y, K_APP, K_SAT = range(13)
 
 
 @njit(cache=True)
@@ -134,16 +147,19 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
                AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64, NA: F64,
                ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
                OUT: F64, FAILED: NDArray[np.int64], stream: bool, k_settle: int, WREF: F64,
-               ETA: F64, OUTACC: F64) -> None:
+               ETA: F64, OUTACC: F64, HP: F64, HS: F64, NS: F64) -> None:
     """Run the experiments (lanes) b = 0 ... nb-1 side by side, step by step; write the
     selected columns ``sel`` of each row into OUT[b] (n_steps, len(sel)) and, if ``stream``,
     the metrics' accumulator (:mod:`~cartpend_ros.core.streaming`; settled rows from
-    ``k_settle``, the attacker's W in WREF[b], eta in ETA[b]) into OUTACC[b].
+    ``k_settle``, the attacker's W in WREF[b], eta in ETA[b]) into OUTACC[b]. HP, HS and NS
+    are the sensors' and the actuator's parameters, states and noise draws
+    (:mod:`~cartpend_ros.core.hardware`).
 
     The arguments before ``PC`` hold for every lane; so do the slots ``P_STRUCTURAL`` of CP
     and ``Q_STRUCTURAL`` of AP, read from the first lane. Per-experiment arrays have the
     experiment on their first axis, except ``CP`` and ``CS`` (lanes last, as
-    :func:`~cartpend_ros.core.ismc.controller_lanes` wants them). FAILED[b] receives -1, or
+    :func:`~cartpend_ros.core.ismc.controller_lanes` wants them), and so do ``H_STRUCTURAL``
+    of HP. FAILED[b] receives -1, or
     the first step whose state or force is not finite (rows from there on NaN; the lane
     stops, the others go on).
     """
@@ -154,7 +170,15 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     PCT = np.ascontiguousarray(PC.T)
     NCT = np.ascontiguousarray(NC.T)
     E = np.empty((4, nb))
+    sense = HP[0, H_SENSE] != 0.0
+    act = HP[0, H_ACT] != 0.0
+    ET = np.empty((4, nb)) if sense else E  # the true error (E is the measured one)
+    Y = np.empty((4, nb))
     e = np.empty(4)
+    y = np.empty(4)
+    hout = np.zeros(2)
+    APP = np.zeros(nb)
+    SAT = np.zeros(nb)
     K = np.empty((20, nb))
     TAU = np.zeros(nb)
     CMD = np.zeros(nb)
@@ -193,6 +217,11 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
         index[COL_W_HAT + i] = o_w + i
     kind[c_x + EXTRA_REFERENCE_INPUT] = K_TT
     kind[c_x + EXTRA_ATTACK_ACTIVE] = K_ACT
+    kind[c_x + EXTRA_EFFORT_APPLIED] = K_APP if act else K_TAU
+    kind[c_x + EXTRA_SATURATED] = K_SAT
+    for i in range(4):
+        kind[c_x + EXTRA_MEASURED[i]] = K_Y if sense else K_X
+        index[c_x + EXTRA_MEASURED[i]] = i
     for x, o in ((EXTRA_DELTA_R_HAT, O_DR), (EXTRA_LAMBDA_MIN, O_LMIN), (EXTRA_TAU_1, O_TAU1),
                  (EXTRA_TAU_2, O_TAU2), (EXTRA_TAU_3, O_TAU3)):
         kind[c_x + x] = K_OUT
@@ -228,9 +257,21 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
         t = (k * dt_ns) / 1e9
         if same_ref:
             T0 = reference_input(RP[0], t)
-        for i in range(4):
+        if sense:
             for b in range(nb):
-                E[i, b] = X[i, b] - R[i, b]
+                for i in range(4):
+                    e[i] = X[i, b]
+                sensor_reading(k, e, HP[b], NS[b], y)
+                for i in range(4):
+                    Y[i, b] = y[i]
+            for i in range(4):
+                for b in range(nb):
+                    E[i, b] = Y[i, b] - R[i, b]
+                    ET[i, b] = X[i, b] - R[i, b]
+        else:
+            for i in range(4):
+                for b in range(nb):
+                    E[i, b] = X[i, b] - R[i, b]
         controller_lanes(k, E, CP, ckind, CCENT, CWIDTH, CS, SC, COUT, LW, with_lambda)
         for b in range(nb):
             if FAILED[b] >= 0:
@@ -238,8 +279,7 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             for i in range(4):
                 e[i] = E[i, b]
             T = T0 if same_ref else reference_input(RP[b], t)
-            u = COUT[O_U, b]
-            tau_cmd = (T + u) if CP[P_FF, b] != 0.0 else u
+            tau_cmd = command_lane(b, T, CP, CS, COUT)
             noise = NA[b, k] if k < na else 0.0
             if SAMEPSI[b]:
                 for i in range(apsi.shape[0]):
@@ -249,10 +289,14 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
                 attack_step(k, e, tau_cmd, noise, AP[b], akind[b], ACENT[b], AWIDTH[b], AST[b],
                             apsi, aout)
             tau = tau_cmd + aout[0]
-            wd = disturbance(DP[b], t, e[0], ND[b, k] if k < nd else 0.0)
+            wd = disturbance(DP[b], t, ET[0, b], ND[b, k] if k < nd else 0.0)
             if not np.isfinite(tau) or not np.isfinite(COUT[O_S, b]):
                 FAILED[b] = k
                 continue
+            if act:
+                actuator_force(k, tau, HP[b], HS[b], hout)
+                APP[b] = hout[0]
+                SAT[b] = hout[1]
             TAU[b] = tau
             CMD[b] = tau_cmd
             SIG[b] = aout[0]
@@ -279,18 +323,22 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             elif kd == K_CS:
                 for b in range(nb):
                     OUT[b, k, j] = CS[ix, b]
+            elif kd == K_Y:
+                for b in range(nb):
+                    OUT[b, k, j] = Y[ix, b]
             else:
                 L = CMD if kd == K_CMD else (TAU if kd == K_TAU else (
-                    SIG if kd == K_SIG else (TT if kd == K_TT else ACT)))
+                    SIG if kd == K_SIG else (TT if kd == K_TT else (
+                        APP if kd == K_APP else (SAT if kd == K_SAT else ACT)))))
                 for b in range(nb):
                     OUT[b, k, j] = L[b]
         if stream:
-            accumulate_lanes(k, n_steps, k_settle, E, TAU, CMD, SIG, ACT, COUT[O_S],
+            accumulate_lanes(k, n_steps, k_settle, ET, TAU, CMD, SIG, ACT, SAT, COUT[O_S],
                              COUT[O_DR], COUT[O_LMIN], CS, o_w, SC, SC_PSI, n, WR, ETA,
                              SETTLE_FRACTION, THEOREM1_BOUND, with_lambda, ACC, ACCTMP)
         # plant and reference model over [t_k, t_k + dt], every lane at once (a failed lane
         # goes on with its last values; nothing of it is recorded any more)
-        rk4_lanes(model, PCT, X, TAU, WD, WD, dt, substeps, K)
+        rk4_lanes(model, PCT, X, APP if act else TAU, WD, WD, dt, substeps, K)
         if same_ref:
             T1[0] = T0
             rk4_lanes(LINEAR, NCT1, R1, T1, Z1, Z1, dt, 1, K1)
@@ -319,7 +367,7 @@ def _run_many(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, P
               AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64, NA: F64,
               ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
               OUT: F64, FAILED: NDArray[np.int64], stream: bool, k_settle: int, WREF: F64,
-              ETA: F64, OUTACC: F64, lanes: int) -> None:
+              ETA: F64, OUTACC: F64, HP: F64, HS: F64, NS: F64, lanes: int) -> None:
     n_exp = PC.shape[0]
     n_tiles = (n_exp + lanes - 1) // lanes
     for tile in prange(n_tiles):
@@ -330,13 +378,14 @@ def _run_many(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, P
                    CWIDTH[b0:b1], np.ascontiguousarray(CS[b0:b1].T), AP[b0:b1], akind[b0:b1],
                    ACENT[b0:b1], AWIDTH[b0:b1], AST[b0:b1], NA[b0:b1], ND[b0:b1],
                    SAMEPSI[b0:b1], with_lambda, sel, OUT[b0:b1], FAILED[b0:b1], stream,
-                   k_settle, WREF[b0:b1], ETA[b0:b1], OUTACC[b0:b1])
+                   k_settle, WREF[b0:b1], ETA[b0:b1], OUTACC[b0:b1], HP[b0:b1], HS[b0:b1],
+                   NS[b0:b1])
 
 
 # The per-experiment arrays and scalars of _Prepared that _run_many takes, each stacked along a
 # leading batch axis for a group (so their shapes are part of the group's key).
 _ARRAYS = ('pc', 'dp', 'nc', 'rp', 'x0', 'cp', 'ccent', 'cwidth', 'cs', 'ap', 'akind', 'acent',
-           'awidth', 'ast', 'na', 'nd', 'same_psi', 'wref', 'eta')
+           'awidth', 'ast', 'na', 'nd', 'same_psi', 'wref', 'eta', 'hp', 'hs', 'ns')
 
 
 class _Prepared:
@@ -372,10 +421,13 @@ class _Prepared:
         self.eta = float(exp.ismc_controller.eta)
         self.na = attack_noise(exp, n_steps)
         self.nd = disturbance_noise(exp, n_steps)
+        self.hp, self.hs = pack_hardware(exp)
+        self.ns = sensor_noise(exp, n_steps)
         self.group = (n_steps, exp.dt_ns, MODEL_CODES[plant.model], plant.substeps,
                       ctrl.act.kind)
         self.key = (self.group, tuple(float(self.cp[i]) for i in P_STRUCTURAL),
                     tuple(float(self.ap[i]) for i in Q_STRUCTURAL),
+                    tuple(float(self.hp[i]) for i in H_STRUCTURAL),
                     tuple(np.shape(getattr(self, a)) for a in _ARRAYS))
 
 
@@ -461,7 +513,8 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
         _run_many(*first.group, st['pc'], st['dp'], st['nc'], st['rp'], st['x0'], st['cp'],
                   st['ccent'], st['cwidth'], st['cs'], st['ap'], st['akind'], st['acent'],
                   st['awidth'], st['ast'], st['na'], st['nd'], st['same_psi'], lam, sel, out,
-                  failed, stream, k_settle, st['wref'], st['eta'], acc, LANES)
+                  failed, stream, k_settle, st['wref'], st['eta'], acc, st['hp'], st['hs'],
+                  st['ns'], LANES)
         for b, (i, prep) in enumerate(members):
             cols = {name: out[b, :, j] for j, name in enumerate(names)}
             f = int(failed[b])

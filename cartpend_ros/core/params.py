@@ -127,6 +127,24 @@ class PlantParams:
                               'safe action', lo=1)
     safe_action: str = param('zero', doc='realtime: force applied after missed_limit misses',
                              choices=('zero', 'hold'))
+    force_limit: float = param(0.0, unit='N', doc='actuator saturation: the applied force is '
+                               'clipped to |tau| <= force_limit; 0: none', lo=0.0)
+    rate_limit: float = param(0.0, unit='N/s', doc='actuator rate limit: |tau_k - tau_(k-1)| <= '
+                              'rate_limit dt (tau_(-1) = 0); 0: none', lo=0.0)
+    delay_steps: int = param(0, doc='transport delay on the actuator path, in control periods: '
+                             'step k applies the command of step k - delay_steps (0 before)',
+                             lo=0, hi=100000)
+    sensor_noise: tuple[float, ...] = param((0.0, 0.0, 0.0, 0.0), unit='m, rad, m/s, rad/s',
+                                            doc='standard deviation of the seeded Gaussian '
+                                            'noise added to each channel of the measured '
+                                            'state (x, theta, x_dot, theta_dot)', lo=0.0,
+                                            length=4)
+    sensor_resolution: tuple[float, ...] = param((0.0, 0.0, 0.0, 0.0),
+                                                 unit='m, rad, m/s, rad/s',
+                                                 doc='quantization step of each measured '
+                                                 'channel, e.g. 2 pi / counts per revolution '
+                                                 '(after the noise); 0: none', lo=0.0,
+                                                 length=4)
 
 
 @dataclass(frozen=True)
@@ -162,14 +180,27 @@ class ControllerParams:
                                'estimator running but drops tau_2')
     feedforward: bool = param(True, doc='tau_cmd = T(t) + u (model.md section 2); false: '
                               'tau_cmd = u')
-    switching: str = param('fixed', doc='fixed: c_2 of (30); adaptive: delta_r_hat of (36)-(37)',
-                           choices=('fixed', 'adaptive'))
-    weight_law: str = param('filtered', doc='filtered: (24); gradient: Corollary 2 (43)-(44)',
-                            choices=('filtered', 'gradient'))
+    switching: str = param('fixed', doc='fixed: c_2 of (30); adaptive: delta_r_hat of (36) by '
+                           '(37) (Corollary 1 with weight_law filtered); weight_law gradient '
+                           'always switches with delta_r_hat', choices=('fixed', 'adaptive'))
+    weight_law: str = param('filtered', doc='filtered: (24) with eta, and tau_3 as switching '
+                            'says; gradient: Corollary 2 as a whole: (43) dW_hat/dt = Phi (L B '
+                            'Psi)^T S, tau_3 of (36) and (44) d delta_r_hat/dt = r |z| (eta, '
+                            'alpha and switching unused)', choices=('filtered', 'gradient'))
     boundary_layer: float = param(0.0, doc='beta: sat(z/beta) replaces sign(z); 0 is the '
                                   'paper\'s sign', lo=0.0)
     r: float = param(1.0, doc='adaptation rate r of (37)/(44) (not given by the paper)', lo=0.0)
     alpha: float = param(0.01, doc='leakage alpha of (37) (not given by the paper)', lo=0.0)
+    w_bound: float = param(0.0, unit='N', doc='projection: W_hat is kept in the ball ||W_hat|| '
+                           '<= w_bound (scaled back onto it after each step); 0: none', lo=0.0)
+    w_leakage: float = param(0.0, unit='1/s', doc='sigma-modification: -w_leakage Phi W_hat '
+                             'added to dW_hat/dt (a leak towards 0); 0: none', lo=0.0)
+    force_limit: float = param(0.0, unit='N', doc='the actuator limit the controller knows: '
+                               'tau_cmd = sat(T + u), and the integral of (26) and tau_f of '
+                               '(13) are driven by the saturated command (anti-windup); 0: none',
+                               lo=0.0)
+    delta_r_max: float = param(0.0, unit='N', doc='upper bound of delta_r_hat (clipped after '
+                               'each step); 0: none', lo=0.0)
     discretization: str = param('trapezoid', doc='trapezoid: model.md section 6 (normative); '
                                 'euler: forward Euler, to study a naive implementation',
                                 choices=('trapezoid', 'euler'))

@@ -14,6 +14,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cartpend_ros.core.attacks import attack_noise, attack_step, pack_attack
+from cartpend_ros.core.hardware import (
+    H_ACT,
+    actuator_force,
+    pack_hardware,
+    sensor_noise,
+    sensor_reading,
+)
 from cartpend_ros.core.ismc import (
     N_OUT,
     O_DR,
@@ -22,8 +29,7 @@ from cartpend_ros.core.ismc import (
     O_TAU1,
     O_TAU2,
     O_TAU3,
-    O_U,
-    P_FF,
+    command_lane,
     controller_step,
     pack_controller,
     scratch_size,
@@ -69,7 +75,9 @@ class ReferenceModel:
 
 
 class PlantSim:
-    """The plant of (1) or (2) and its disturbance; x (4,) = [x, theta, x_dot, theta_dot]."""
+    """The plant of (1) or (2), its disturbance, its actuator and its sensors
+    (:mod:`~cartpend_ros.core.hardware`); x (4,) = [x, theta, x_dot, theta_dot] is the true
+    state, :meth:`measure` what the sensors read of it."""
 
     def __init__(self, exp: Experiment, n_steps: int) -> None:
         p = exp.plant
@@ -82,6 +90,18 @@ class PlantSim:
         self.ref = ReferenceModel(exp)
         self.noise = disturbance_noise(exp, n_steps)
         self._k = np.empty(20)  # RK4 scratch
+        self.hp, self.hs = pack_hardware(exp)
+        self.act = bool(self.hp[H_ACT] != 0.0)
+        self.sensor_noise = sensor_noise(exp, n_steps)
+        self.y = np.empty(4)
+        self.hout = np.zeros(2)
+        self.applied = 0.0  # the force applied over the last step advanced
+        self.saturated = False
+
+    def measure(self, k: int) -> F64:
+        """y_k, the sensors' reading of the state x_k (a buffer, overwritten by the next call)."""
+        sensor_reading(k, self.x, self.hp, self.sensor_noise, self.y)
+        return self.y
 
     def disturbance(self, k: int, t: float) -> float:
         """w_d of step k (the paper's uses the plant's own copy of the reference model)."""
@@ -89,8 +109,14 @@ class PlantSim:
         return float(disturbance(self.dp, t, float(self.x[0] - self.ref.r[0]), n_k))
 
     def advance(self, k: int, t: float, tau: float) -> float:
-        """Integrate over [t_k, t_k + dt] with tau_tilde and omega_k held; returns w_d."""
+        """Integrate over [t_k, t_k + dt] with the force the actuator applies for tau_tilde_k
+        (:attr:`applied`, :attr:`saturated`) and omega_k held; returns w_d."""
         wd = self.disturbance(k, t)
+        if self.act:
+            actuator_force(k, tau, self.hp, self.hs, self.hout)
+            tau = float(self.hout[0])
+        self.applied = tau
+        self.saturated = bool(self.hout[1] != 0.0)
         rk4_step(self.model, self.pc, self.x, tau, wd, wd, self.dt, self.substeps,
                  self._k)
         self.ref.advance(self.ref.input(t))
@@ -107,9 +133,11 @@ class ControllerRuntime:
         self.cs = setup.cs0.copy()
         self.n = setup.n
         self.ref = ReferenceModel(exp)
-        self.feedforward = bool(self.cp[P_FF] != 0.0)
+        self.cp2 = self.cp.reshape((self.cp.shape[0], 1))  # one lane, for command_lane
+        self.cs2 = self.cs.reshape((self.cs.shape[0], 1))
         self.scratch = np.empty(scratch_size(self.n))
         self.out = np.empty(N_OUT)
+        self.out2 = self.out.reshape((N_OUT, 1))
         self.e = np.empty(4)
 
     @property
@@ -126,8 +154,7 @@ class ControllerRuntime:
         T = self.ref.input(t)
         controller_step(k, self.e, self.cp, self.act.kind, self.act.centers, self.act.width,
                         self.cs, self.scratch, self.out, True)
-        u = float(self.out[O_U])
-        return ((T + u) if self.feedforward else u), T
+        return float(command_lane(0, T, self.cp2, self.cs2, self.out2)), T
 
     def reporter(self, labels: Sequence[str]) -> Callable[[], list[float]]:
         """A function returning, after each :meth:`step`, the values named by ``labels``

@@ -20,6 +20,7 @@ rows                          quantity (row k of the run table: e_k, tau_k ...)
 ``A_MAX_E + j``, ``A_MAX_ES``  max_k |e_j| (all, settled); ``A_MAX_TAU`` max |tau|
 ``A_LAM_MIN``, ``A_LAM_MAX``  min and max of lambda_min(M_k)
 ``A_N_ACTIVE``, ``A_N_THM``   rows with the attack active; rows with eta lambda_min(M_k) > 1/4
+``A_N_SAT``                   rows with the actuator in saturation
 ``A_N_BAD``                   rows with a non-finite value among those above
 ``A_PEAK/A_BAND/A_LAST + j``  settling time of e_x, e_theta (below)
 ``A_FINAL_DR``, ``A_FINAL_W``  delta_r_hat and W_hat at the last row
@@ -61,7 +62,8 @@ A_MAX_TAU = A_MAX_ES + 4
 A_PEAK = A_FINAL_DR + 1  # 2 rows each: e_x, e_theta
 A_BAND = A_PEAK + 2
 A_LAST = A_BAND + 2
-A_FINAL_W = A_LAST + 2  # n rows
+A_N_SAT = A_LAST + 2
+A_FINAL_W = A_N_SAT + 1  # n rows
 
 
 @njit(cache=True)
@@ -159,8 +161,8 @@ def scratch_rows(n: int) -> int:
 
 @njit(cache=True)
 def accumulate_lanes(k: int, n_steps: int, k_settle: int, E: F64, TAU: F64, CMD: F64,
-                     SIG: F64, ACT: F64, S: F64, DR: F64, LAM: F64, WH: F64, o_w: int,
-                     PSI: F64, o_psi: int, n: int, WREF: F64, ETA: F64, fraction: float,
+                     SIG: F64, ACT: F64, SAT: F64, S: F64, DR: F64, LAM: F64, WH: F64,
+                     o_w: int, PSI: F64, o_psi: int, n: int, WREF: F64, ETA: F64, fraction: float,
                      bound: float, with_lambda: bool, ACC: F64, T: F64) -> None:
     """Add row k of every lane to the accumulator ``ACC`` (see the module docstring).
 
@@ -169,7 +171,7 @@ def accumulate_lanes(k: int, n_steps: int, k_settle: int, E: F64, TAU: F64, CMD:
     k, n_steps : the step and the number of rows; ``k_settle`` the first settled row.
     E : e_k (4, nb); TAU, CMD, SIG, ACT, S, DR, LAM : tau_k, tau_cmd,k, sigma_k, attack
         active, S_k, delta_r_hat_k, lambda_min(M_k) (nb,) (LAM may be any row when not
-        ``with_lambda``).
+        ``with_lambda``); SAT: 1 where the actuator saturated (nb,).
     WH, o_w : W_hat_k in rows o_w ... o_w + n - 1 of WH (the controller state, lanes last).
     PSI, o_psi : Psi_ctrl(e_k) in rows o_psi ... of PSI (the controller's scratch).
     WREF : the attacker's W (n, nb) (zeros when not comparable; the caller decides).
@@ -224,6 +226,7 @@ def accumulate_lanes(k: int, n_steps: int, k_settle: int, E: F64, TAU: F64, CMD:
         mx = ACC[A_MAX_TAU, b]
         ACC[A_MAX_TAU, b] = abs(tau) if abs(tau) > mx else mx
         ACC[A_N_ACTIVE, b] += 1.0 if ACT[b] != 0.0 else 0.0
+        ACC[A_N_SAT, b] += 1.0 if SAT[b] != 0.0 else 0.0
     if k > 0:
         for b in range(nb):
             _add(ACC, SUM_CHAT, b, abs(TAU[b] - ACC[A_PREV_TAU, b]))

@@ -176,10 +176,12 @@ _CMD = Layout((CART_JOINT,), 0, 0, 1)
 JOINT_STATES = Topic(
     '/joint_states', JOINT_STATE, DATA_QOS, ('plant',),
     ('ismc_controller', 'fdi_attacker', 'recorder'), 'step',
+    'the measured state y_k (plant.sensor_noise, sensor_resolution; the true x_k by default): '
     'position [x, θ], velocity [ẋ, θ̇], effort [force applied over the previous step, 0]',
-    _JS, (Column('x', 'position', CART_JOINT), Column('theta', 'position', PENDULUM_JOINT),
-          Column('x_dot', 'velocity', CART_JOINT),
-          Column('theta_dot', 'velocity', PENDULUM_JOINT)))
+    _JS, (Column('x_meas', 'position', CART_JOINT),
+          Column('theta_meas', 'position', PENDULUM_JOINT),
+          Column('x_dot_meas', 'velocity', CART_JOINT),
+          Column('theta_dot_meas', 'velocity', PENDULUM_JOINT)))
 CLOCK_TOPIC = Topic('/clock', CLOCK, DATA_QOS, ('plant',), ('recorder',), 'step',
                     'simulation time t_k')
 REFERENCE = Topic(
@@ -195,6 +197,14 @@ EFFORT_CMD = Topic('/effort_cmd', JOINT_STATE, DATA_QOS, ('ismc_controller',),
 EFFORT = Topic('/effort', JOINT_STATE, DATA_QOS, ('fdi_attacker',), ('plant', 'recorder'),
                'step', 'effort [τ̃_k = τ_cmd,k + σ_k], N', _CMD,
                (Column('effort', 'effort', CART_JOINT),))
+PLANT_STATE = Topic(
+    '/plant/state', JOINT_STATE, DATA_QOS, ('plant',), ('recorder',), 'step',
+    'the true state x_k: position [x, θ], velocity [ẋ, θ̇], effort [force the actuator applied '
+    'over [t_k, t_k + dt] (N), 1 if its force limit clipped it]; after /effort k', _JS,
+    (Column('x', 'position', CART_JOINT), Column('theta', 'position', PENDULUM_JOINT),
+     Column('x_dot', 'velocity', CART_JOINT), Column('theta_dot', 'velocity', PENDULUM_JOINT),
+     Column('effort_applied', 'effort', CART_JOINT),
+     Column('saturated', 'effort', PENDULUM_JOINT)))
 ATTACK_SIGNAL = Topic(
     '/attack/signal', JOINT_STATE, DATA_QOS, ('fdi_attacker',), ('recorder',), 'step',
     'the attack σ_k (N) and whether its window is open', Layout(('sigma', 'active'), 2,
@@ -226,8 +236,8 @@ PROGRESS = Topic('/recorder/progress', INT64_ARRAY, LATCHED_QOS, ('recorder',), 
                  'run\'s identity)')
 
 TOPICS: tuple[Topic, ...] = (JOINT_STATES, CLOCK_TOPIC, REFERENCE, EFFORT_CMD, EFFORT,
-                             ATTACK_SIGNAL, ISMC_STATE, PLANT_STATUS, EXPERIMENT, READY,
-                             PROGRESS)
+                             PLANT_STATE, ATTACK_SIGNAL, ISMC_STATE, PLANT_STATUS, EXPERIMENT,
+                             READY, PROGRESS)
 """Every topic, in the order of the README's table and of a batch's ties in the bag."""
 # -- the seats -------------------------------------------------------------------------------
 PLANT = Node('plant', 'plant', 'plant', 'plant', 'critical',

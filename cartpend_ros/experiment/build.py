@@ -133,7 +133,7 @@ def _sliding_gain(values: Mapping[str, object], where: Where) -> None:
     ``cartpend design``."""
     if values['ismc_controller.control'] not in ('ismc', 'smc'):
         return
-    robot = RobotParams(**{f.name: values[f'robot.{f.name}']
+    robot = RobotParams(**{f.name: typing.cast(float, values[f'robot.{f.name}'])
                            for f in dataclasses.fields(RobotParams)})
     L = typing.cast(tuple[float, ...], values['ismc_controller.L'])
     lb, scale = sliding_gain(robot, L)

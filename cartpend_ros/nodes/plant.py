@@ -63,6 +63,7 @@ class PlantNode(GraphNode):
         assert topology.PLANT_STATUS.layout is not None
         self.status_labels = topology.PLANT_STATUS.layout.names
         self.js_pub = self.publisher(topology.JOINT_STATES)
+        self.state_pub = self.publisher(topology.PLANT_STATE)
         self.clock_pub = self.publisher(topology.CLOCK_TOPIC)
         self.status_pub = self.publisher(topology.PLANT_STATUS)
         self.effort_sub = self.subscription(topology.EFFORT, self.on_effort)
@@ -123,8 +124,8 @@ class PlantNode(GraphNode):
 
     # -- stepping -------------------------------------------------------------------------
     def publish_step(self) -> None:
-        """Publish the state of step self.k (and /clock)."""
-        x = self.sim.x
+        """Publish the measured state of step self.k (and /clock)."""
+        x = self.sim.measure(self.k)
         t_ns = self.k * self.dt_ns
         xs = x.tolist()
         js = self.js_layout.encode(t_ns, xs[0:2], xs[2:4], (self.applied, 0.0))
@@ -136,10 +137,14 @@ class PlantNode(GraphNode):
             self.publish_status()
 
     def integrate(self, tau: float) -> None:
-        """Advance from step k to k+1 with tau_tilde_k held."""
+        """Advance from step k to k+1 with tau_tilde_k held; /plant/state k: the true x_k and
+        the force the actuator applied."""
         k = self.k
+        xs = self.sim.x.tolist()
         self.sim.advance(k, (k * self.dt_ns) / 1e9, tau)
-        self.applied = tau
+        self.applied = self.sim.applied
+        self.state_pub.publish(self.js_layout.encode(
+            k * self.dt_ns, xs[0:2], xs[2:4], (self.applied, float(self.sim.saturated))))
         self.k = k + 1
 
     def on_effort(self, data: bytes) -> None:

@@ -32,6 +32,7 @@ from cartpend_ros.core.streaming import (
     A_MAX_TAU,
     A_N_ACTIVE,
     A_N_BAD,
+    A_N_SAT,
     A_N_THM,
     A_SUM,
     N_SUMS,
@@ -136,6 +137,7 @@ def streamed_metrics(sums: np.ndarray, exp: Experiment, n_steps: int, settle_tim
         m[f'sigma_est_rms_err{suffix}'] = err
         m[f'sigma_est_rel_rms_err{suffix}'] = err / ref if ref > 0.0 else NAN
     m['attack_active_share'] = float(s[A_N_ACTIVE] / n)
+    m['saturation_share'] = float(s[A_N_SAT] / n)
     m['delta_r_hat_final'] = float(s[A_FINAL_DR])
     for i in range(n_w):
         m[f'{w_hat_name(i + 1)}_final'] = float(w_hat[i])
