@@ -1,0 +1,129 @@
+"""Detection metrics of a run (issue 15 item 4): what detection papers report, per test.
+
+For each test of :data:`~cartpend_ros.core.detection.TESTS` (``chi2``, ``cusum``,
+``sigma_hat``), from the per-row alarms of :func:`~cartpend_ros.core.detection.detect` and the
+attack window [k_start, k_stop) (the rows where the table's ``attack_active`` is 1; without
+that column, ``fdi_attacker.attack.start`` / ``stop`` in whole steps, as the attacker counts
+them):
+
+=======================  ====  ==========================================================
+``<test>_first_alarm``   s     t of the first alarmed row - t_0 (NaN: never)
+``<test>_delay``         s     detection delay: (k_det - k_start) dt, k_det the first alarmed
+                               row in the window (NaN: no window, or missed). An alarm still
+                               standing from before the window counts at k_start (delay 0);
+                               the false alarms show it. The model residual of row k sees the
+                               attack of step k-1, so its delay is at least dt.
+``<test>_missed``        -     1 if the window has no alarmed row, 0 if it has one, NaN
+                               without a window (attack type none)
+``<test>_false_alarms``  -     alarm onsets (a row alarmed whose previous row was not; row 0
+                               alarmed counts) before k_start; the whole run without a window
+``<test>_false_rate``    1/h   false alarms per hour of the rows before k_start (NaN when the
+                               window opens at row 0)
+=======================  ====  ==========================================================
+
+Not yet in ``metrics.json`` / ``report.md`` (the wiring is a later step): the run directory's
+metrics stay what :func:`~cartpend_ros.analysis.metrics.compute_metrics` computes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cartpend_ros.core.detection import TESTS, DetectionResult
+
+if TYPE_CHECKING:
+    from cartpend_ros.core.params import Experiment
+
+NAN = float('nan')
+
+DETECTION_METRICS: dict[str, tuple[str, str]] = {
+    f'{test}_{key}': (unit, f'{test}: {meaning}')
+    for test in TESTS
+    for key, unit, meaning in (
+        ('first_alarm', 's', 'time of the first alarm after t_0'),
+        ('delay', 's', 'first alarm in the attack window minus its opening'),
+        ('missed', '-', '1 if no alarm in the attack window, 0 if detected'),
+        ('false_alarms', '-', 'alarm onsets before the attack window opens'),
+        ('false_rate', '1/h', 'false alarms per hour before the attack window opens'),
+    )
+}
+"""Every key of :func:`detection_metrics`, in output order -> (unit, one-line meaning)."""
+
+
+def attack_window(columns: Mapping[str, np.ndarray], exp: Experiment, n: int
+                  ) -> tuple[int, int] | None:
+    """Rows [k_start, k_stop) of the attack window of a table of ``n`` rows, None if the attack
+    never opens in it (type none, or a start after the run)."""
+    if 'attack_active' in columns:
+        active = np.flatnonzero(np.asarray(columns['attack_active'], dtype=np.float64) != 0.0)
+        if active.size == 0:
+            return None
+        return int(active[0]), int(active[-1]) + 1
+    a = exp.fdi_attacker.attack
+    if a.type == 'none':
+        return None
+    dt_ns = exp.dt_ns
+    k_start = round(a.start * 1e9) // dt_ns
+    k_stop = n if a.stop < 0 else min(n, round(a.stop * 1e9) // dt_ns)
+    return (k_start, k_stop) if k_start < k_stop else None
+
+
+def alarm_onsets(alarm: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """Rows where an alarm starts: alarmed, and the previous row not (row 0 if alarmed)."""
+    a = np.asarray(alarm, dtype=bool)
+    prev = np.concatenate(([False], a[:-1]))
+    out: NDArray[np.int64] = np.flatnonzero(a & ~prev)
+    return out
+
+
+def detection_metrics(result: DetectionResult, columns: Mapping[str, np.ndarray],
+                      exp: Experiment) -> dict[str, float]:
+    """The keys of :data:`DETECTION_METRICS` for one run (module docstring).
+
+    Parameters
+    ----------
+    result : :func:`~cartpend_ros.core.detection.detect` of ``columns``.
+    columns : the run table (``attack_active`` is read when present).
+    exp : the experiment of the run (dt, and the attack window without ``attack_active``).
+    """
+    dt = float(result.dt)
+    n = result.z.size
+    window = attack_window(columns, exp, n)
+    k_start = window[0] if window is not None else n
+    m: dict[str, float] = {}
+    for test in TESTS:
+        alarm = result.alarms[test]
+        first = result.first_alarm[test]
+        m[f'{test}_first_alarm'] = NAN if first is None else first * dt
+        if window is None:
+            m[f'{test}_delay'] = m[f'{test}_missed'] = NAN
+        else:
+            hits = np.flatnonzero(alarm[window[0]:window[1]])
+            m[f'{test}_delay'] = float(hits[0]) * dt if hits.size else NAN
+            m[f'{test}_missed'] = 0.0 if hits.size else 1.0
+        onsets = alarm_onsets(alarm)
+        count = int(np.count_nonzero(onsets < k_start))
+        m[f'{test}_false_alarms'] = float(count)
+        hours = k_start * dt / 3600.0
+        m[f'{test}_false_rate'] = count / hours if hours > 0.0 else NAN
+    return m
+
+
+def detection_table(metrics: Mapping[str, float]) -> list[str]:
+    """Markdown lines of a table, one row per test, of :func:`detection_metrics`' values
+    ("—" for NaN), for a report section."""
+    def cell(v: float) -> str:
+        return '—' if math.isnan(v) else f'{v:.6g}'
+
+    keys = ('first_alarm', 'delay', 'missed', 'false_alarms', 'false_rate')
+    lines = ['| test | first alarm (s) | delay (s) | missed | false alarms | false alarms '
+             '(1/h) |', '|---|---:|---:|---:|---:|---:|']
+    for test in TESTS:
+        vals = ' | '.join(cell(metrics.get(f'{test}_{k}', NAN)) for k in keys)
+        lines.append(f'| `{test}` | {vals} |')
+    return lines

@@ -1,0 +1,329 @@
+"""Attack detection (issue 15): the defender's model, the tests on the residual, the metrics.
+
+Fast and without ROS: the discretization against scipy, the statistics against hand-computed
+values, the alarm steps on a constructed residual, and the detector on short simulated runs of
+config/paper.yaml (numbers measured on them in the comments).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+from scipy.signal import cont2discrete
+
+from cartpend_ros.analysis.detection import (
+    DETECTION_METRICS,
+    alarm_onsets,
+    attack_window,
+    detection_metrics,
+    detection_table,
+)
+from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, w_hat_name
+from cartpend_ros.core.detection import (
+    TESTS,
+    Chi2Window,
+    Cusum,
+    Detector,
+    DetectorConfig,
+    ResidualGenerator,
+    ThresholdTest,
+    detect,
+    discrete_model,
+    residual_covariance,
+    zoh,
+)
+from cartpend_ros.core.errors import InputError
+from cartpend_ros.core.model import error_system, linear_matrices
+from cartpend_ros.core.params import Experiment, PlantParams
+from cartpend_ros.experiment import load_experiment
+
+F64 = NDArray[np.float64]
+PAPER = Path(__file__).resolve().parents[1] / 'config' / 'paper.yaml'
+
+
+@pytest.fixture(scope='module')
+def paper() -> Experiment:
+    return load_experiment(PAPER)
+
+
+# ---------------------------------------------------------------- the defender's model
+
+@pytest.mark.parametrize('dt', [0.001, 0.0005, 0.01])
+def test_zoh_matches_scipy_cont2discrete(paper: Experiment, dt: float) -> None:
+    A, B = error_system(paper.robot)
+    Phi, Gamma = zoh(A, B, dt)
+    Ad, Bd, *_ = cont2discrete((A, B[:, None], np.eye(4), np.zeros((4, 1))), dt, method='zoh')
+    np.testing.assert_allclose(Phi, Ad, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(Gamma, Bd[:, 0], rtol=0.0, atol=1e-12)
+    assert Gamma.shape == (4,)
+
+
+def test_discrete_model_is_the_zoh_of_2_with_its_disturbance_input(paper: Experiment) -> None:
+    m = discrete_model(paper)
+    A, B = error_system(paper.robot)
+    b_w = np.array([0.0, 0.0, -1.0, -1.0]) / linear_matrices(paper.robot).D
+    Ad, Bd, *_ = cont2discrete((A, np.column_stack([B, b_w]), np.eye(4), np.zeros((4, 2))),
+                               paper.dt, method='zoh')
+    np.testing.assert_allclose(m.Phi, Ad, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(m.Gamma, Bd[:, 0], rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(m.Gamma_w, Bd[:, 1], rtol=0.0, atol=1e-12)
+    assert m.dt == paper.dt
+
+
+def test_covariance_is_built_from_the_disturbance_noise_and_floor(paper: Experiment) -> None:
+    m = discrete_model(paper)
+    cfg = DetectorConfig()
+    S = residual_covariance(paper, m, cfg)
+    a = paper.plant.disturbance.amplitude  # paper disturbance: its bound, 0.02
+    f = np.asarray(cfg.floor)
+    expect = a * a * np.outer(m.Gamma_w, m.Gamma_w) + np.diag(f * f)
+    if hasattr(paper.plant, 'sensor_noise'):
+        assert not any(paper.plant.sensor_noise)  # the paper has no sensor noise
+    np.testing.assert_allclose(S, expect, rtol=1e-15, atol=0.0)
+    none = paper.replace(plant=dataclasses.replace(
+        paper.plant, disturbance=dataclasses.replace(paper.plant.disturbance, type='none')))
+    np.testing.assert_allclose(residual_covariance(none, m, cfg), np.diag(f * f), rtol=1e-15)
+    over = DetectorConfig(covariance=tuple(np.diag([1.0, 2.0, 3.0, 4.0]).ravel()))
+    np.testing.assert_array_equal(residual_covariance(paper, m, over),
+                                  np.diag([1.0, 2.0, 3.0, 4.0]))
+
+
+@pytest.mark.skipif('sensor_noise' not in {f.name for f in dataclasses.fields(PlantParams)},
+                    reason='plant.sensor_noise not in this tree yet')
+def test_covariance_with_sensor_noise_normalizes_z_to_mean_4(paper: Experiment) -> None:
+    from cartpend_ros.core.loop import simulate
+
+    s = (1e-4, 1e-4, 1e-3, 1e-3)
+    exp = load_experiment(PAPER, overrides={
+        'fdi_attacker.attack.type': 'none', 'plant.disturbance.type': 'none',
+        'plant.sensor_noise': list(s)})
+    m = discrete_model(exp)
+    R = np.diag(np.square(s))
+    f = np.asarray(DetectorConfig().floor)
+    np.testing.assert_allclose(residual_covariance(exp, m),
+                               R + m.Phi @ R @ m.Phi.T + np.diag(f * f), rtol=1e-15)
+    d = detect(simulate(exp, duration=5.0).columns, exp)
+    # z_k is chi-square(4) per row if Sigma is right; 4999 rows, MA(1): mean 4 +- ~0.06
+    assert abs(float(np.mean(d.z[1:])) - 4.0) < 0.25
+
+
+# ---------------------------------------------------------------- the statistics by hand
+
+def test_chi2_window_and_cusum_equal_hand_computed_values() -> None:
+    z = [1.0, 2.0, 3.0, 4.0, 5.0, 0.5, 0.0]
+    chi2 = Chi2Window(window=3, threshold=8.0)
+    cusum = Cusum(drift=2.0, threshold=2.5)
+    s, g, a_s, a_g = [], [], [], []
+    for v in z:
+        si, ai = chi2.update(v)
+        gi, bi = cusum.update(v)
+        s.append(si)
+        g.append(gi)
+        a_s.append(ai)
+        a_g.append(bi)
+    # windows {1}, {1,2}, {1,2,3}, {2,3,4}, {3,4,5}, {4,5,.5}, {5,.5,0}
+    assert s == [1.0, 3.0, 6.0, 9.0, 12.0, 9.5, 5.5]
+    # g = max(0, g + z - 2): 0, 0, 1, 3, 6, 4.5, 2.5
+    assert g == [0.0, 0.0, 1.0, 3.0, 6.0, 4.5, 2.5]
+    assert a_s == [False, False, False, True, True, True, False]
+    assert a_g == [False, False, False, True, True, True, False]  # 2.5 is not > 2.5
+    assert chi2.first_alarm == 3 and cusum.first_alarm == 3
+    th = ThresholdTest(0.3)
+    out = [th.update(x) for x in (0.1, -0.2, -0.31, 0.29, 0.4)]
+    assert [a for _, a in out] == [False, False, True, False, True]
+    assert out[2][0] == 0.31 and th.first_alarm == 2
+
+
+def test_z_is_the_residual_normalized_by_sigma(paper: Experiment) -> None:
+    m = discrete_model(paper)
+    gen = ResidualGenerator(m, np.diag([4.0, 1.0, 0.25, 1.0]))
+    y0 = np.array([0.1, -0.2, 0.3, 0.05])
+    r0, z0 = gen.step(y0, 2.0)
+    assert np.all(r0 == 0.0) and z0 == 0.0
+    y1 = m.Phi @ y0 + m.Gamma * 2.0 + np.array([2.0, 1.0, 0.5, -3.0])
+    r1, z1 = gen.step(y1, 0.0)
+    np.testing.assert_allclose(r1, [2.0, 1.0, 0.5, -3.0], rtol=0.0, atol=1e-14)
+    assert z1 == pytest.approx(4.0 / 4.0 + 1.0 + 0.25 / 0.25 + 9.0, rel=1e-12)
+
+
+def test_a_nonfinite_measurement_never_alarms() -> None:
+    cusum = Cusum(drift=1.0, threshold=0.5)
+    chi2 = Chi2Window(window=2, threshold=0.5)
+    for v in (math.nan, 10.0):
+        assert cusum.update(v)[1] is False
+    assert chi2.update(math.nan)[1] is False
+    assert cusum.first_alarm is None and chi2.first_alarm is None
+
+
+# ---------------------------------------------------------------- alarm steps, exactly
+
+K_FALSE, K_ATTACK, K_SIGMA, N_ROWS = 40, 120, 150, 200
+S_STD = 1e-6
+
+
+def _constructed_table(exp: Experiment) -> dict[str, F64]:
+    """A run table whose residual is 0 except z = 100 at row K_FALSE and z = 10 from row
+    K_ATTACK + 1 on (the attack of step K_ATTACK seen one row later), and whose sigma_hat
+    jumps from 0 to tanh(0.5) at row K_SIGMA."""
+    m = discrete_model(exp)
+    u = np.array([1.0, -2.0, 0.5, 3.0]) / math.sqrt(1.0 + 4.0 + 0.25 + 9.0)
+    k = np.arange(N_ROWS)
+    tau = 3.0 * np.sin(0.05 * k)
+    Y = np.empty((N_ROWS, 4))
+    Y[0] = [0.2, -0.1, 0.05, 0.3]
+    for j in range(1, N_ROWS):
+        delta = np.zeros(4)
+        if j == K_FALSE:
+            delta = 10.0 * S_STD * u
+        elif j > K_ATTACK:
+            delta = math.sqrt(10.0) * S_STD * u
+        Y[j] = (m.Phi @ Y[j - 1] + m.Gamma * tau[j - 1]) + delta
+    cols = {c: Y[:, i] for i, c in enumerate(STATE_COLUMNS)}
+    cols.update({c: Y[:, i] - (0.5 if i == 0 else 0.0) for i, c in enumerate(REFERENCE_COLUMNS)})
+    cols['effort_cmd'] = tau
+    for i in range(4):
+        cols[w_hat_name(i + 1)] = np.where(k >= K_SIGMA, 1.0, 0.0) if i == 0 else np.zeros(N_ROWS)
+    cols['attack_active'] = (k >= K_ATTACK).astype(np.float64)
+    cols['t'] = k.astype(np.float64) * exp.dt
+    return cols
+
+
+def test_alarm_times_are_exact_to_the_step_on_a_constructed_residual(paper: Experiment) -> None:
+    cfg = DetectorConfig(window=5, chi2_threshold=25.0, cusum_drift=4.0, cusum_threshold=11.0,
+                         sigma_threshold=0.3, covariance=tuple((S_STD**2 * np.eye(4)).ravel()))
+    cols = _constructed_table(paper)
+    d = detect(cols, paper, cfg)
+    assert d.z[K_FALSE] == pytest.approx(100.0, rel=1e-6)
+    assert np.all(d.z[K_ATTACK + 1:] == pytest.approx(10.0, rel=1e-6))
+    quiet = np.r_[0:K_FALSE, K_FALSE + 1:K_ATTACK + 1]
+    assert np.max(d.z[quiet]) < 1e-6
+    # chi2 (N = 5, 25): the spike holds it at 100 for rows K_FALSE ... K_FALSE + 4; then
+    # 10, 20, 30 from K_ATTACK + 1: alarm at K_ATTACK + 3
+    chi2 = d.alarms['chi2']
+    assert np.flatnonzero(chi2[:K_ATTACK]).tolist() == list(range(K_FALSE, K_FALSE + 5))
+    assert np.flatnonzero(chi2[K_ATTACK:])[0] + K_ATTACK == K_ATTACK + 3
+    # cusum (drift 4, 11): 96 at the spike, -4 per row down to 0; then 6, 12: K_ATTACK + 2
+    cusum = d.alarms['cusum']
+    assert np.flatnonzero(cusum[:K_ATTACK]).tolist() == list(range(K_FALSE, K_FALSE + 22))
+    assert np.flatnonzero(cusum[K_ATTACK:])[0] + K_ATTACK == K_ATTACK + 2
+    assert d.first_alarm == {'chi2': K_FALSE, 'cusum': K_FALSE, 'sigma_hat': K_SIGMA}
+    np.testing.assert_array_equal(d.alarms['sigma_hat'], np.arange(N_ROWS) >= K_SIGMA)
+    assert d.sigma_hat[K_SIGMA] == pytest.approx(math.tanh(0.5), rel=1e-15)
+
+    m = detection_metrics(d, cols, paper)
+    assert list(m) == list(DETECTION_METRICS)
+    dt = paper.dt
+    assert m['chi2_first_alarm'] == K_FALSE * dt
+    assert m['chi2_delay'] == 3 * dt and m['cusum_delay'] == 2 * dt
+    assert m['sigma_hat_delay'] == (K_SIGMA - K_ATTACK) * dt
+    assert m['chi2_missed'] == m['cusum_missed'] == m['sigma_hat_missed'] == 0.0
+    assert m['chi2_false_alarms'] == m['cusum_false_alarms'] == 1.0
+    assert m['sigma_hat_false_alarms'] == 0.0
+    assert m['chi2_false_rate'] == pytest.approx(3600.0 / (K_ATTACK * dt), rel=1e-12)
+    lines = detection_table(m)
+    assert len(lines) == 2 + len(TESTS) and lines[2].startswith('| `chi2` |')
+
+
+def test_missed_and_no_window(paper: Experiment) -> None:
+    cols = _constructed_table(paper)
+    cfg = DetectorConfig(covariance=tuple((S_STD**2 * np.eye(4)).ravel()), chi2_threshold=1e9,
+                         cusum_threshold=1e9, sigma_threshold=10.0)
+    d = detect(cols, paper, cfg)
+    m = detection_metrics(d, cols, paper)
+    assert all(m[f'{t}_missed'] == 1.0 for t in TESTS)
+    assert all(math.isnan(m[f'{t}_delay']) for t in TESTS)
+    cols['attack_active'] = np.zeros(N_ROWS)
+    m = detection_metrics(detect(cols, paper, DetectorConfig(
+        window=5, chi2_threshold=25.0, covariance=cfg.covariance)), cols, paper)
+    assert math.isnan(m['chi2_missed']) and math.isnan(m['chi2_delay'])
+    assert m['chi2_false_alarms'] == 2.0  # the spike and the 'attack', both false now
+    assert m['chi2_false_rate'] == pytest.approx(2.0 / (N_ROWS * paper.dt / 3600.0))
+
+
+def test_attack_window_from_the_parameters_without_the_column(paper: Experiment) -> None:
+    exp = load_experiment(PAPER, overrides={'fdi_attacker.attack.start': 0.05,
+                                            'fdi_attacker.attack.stop': 0.1})
+    assert attack_window({}, exp, 200) == (50, 100)
+    assert attack_window({}, exp, 70) == (50, 70)
+    none = load_experiment(PAPER, overrides={'fdi_attacker.attack.type': 'none'})
+    assert attack_window({}, none, 200) is None
+    assert alarm_onsets(np.array([True, True, False, True])).tolist() == [0, 3]
+
+
+def test_bad_configuration_and_tables_are_input_errors(paper: Experiment) -> None:
+    with pytest.raises(InputError, match=r'attack_detector\.window = 0'):
+        DetectorConfig(window=0)
+    with pytest.raises(InputError, match='covariance'):
+        DetectorConfig(covariance=(1.0, 2.0))
+    with pytest.raises(InputError, match='not positive definite'):
+        Detector(paper, DetectorConfig(floor=(0.0, 0.0, 0.0, 0.0)))
+    cols = _constructed_table(paper)
+    del cols['effort_cmd']
+    with pytest.raises(InputError, match=r'lacks column.*effort_cmd'):
+        detect(cols, paper)
+
+
+# ---------------------------------------------------------------- on simulated runs
+
+def _run(overrides: dict[str, object], duration: float = 12.0
+         ) -> tuple[Experiment, dict[str, F64]]:
+    from cartpend_ros.core.loop import simulate
+
+    exp = load_experiment(PAPER, overrides=overrides)
+    res = simulate(exp, duration=duration)
+    assert not res.failed
+    return exp, res.columns
+
+
+def test_attack_free_paper_run_has_a_small_residual_and_no_alarm() -> None:
+    exp, cols = _run({'fdi_attacker.attack.type': 'none'})
+    d = detect(cols, exp)
+    # measured (12 s, linear plant, paper disturbance |w_d| <= 0.02): max z 0.965, max chi2
+    # window sum 48.2, max |r| 1.7e-9 (m, rad), 3.3e-6 (m/s, rad/s), max |sigma_hat| 0.277 N
+    assert float(np.max(d.z)) < 1.0  # the disturbance's bound is Sigma's: z <= 1 plus ~1e-7
+    assert float(np.max(np.abs(d.residual[:, :2]))) < 2e-9
+    assert float(np.max(np.abs(d.residual[:, 2:]))) < 4e-6
+    assert d.first_alarm['chi2'] is None and d.first_alarm['cusum'] is None
+    m = detection_metrics(d, cols, exp)
+    assert m['chi2_false_alarms'] == m['cusum_false_alarms'] == 0.0
+    assert math.isnan(m['chi2_missed'])
+
+
+@pytest.mark.parametrize(('magnitude', 'chi2_steps', 'cusum_steps'), [
+    (1.0, 1, 1),  # measured: 1 and 1 step (z about 2e4 from the first attacked row)
+    (0.05, 10, 3),  # measured: 6 and 2 steps
+])
+def test_bias_attack_is_detected_within_a_few_steps(magnitude: float, chi2_steps: int,
+                                                    cusum_steps: int) -> None:
+    exp, cols = _run({'fdi_attacker.attack.type': 'bias',
+                      'fdi_attacker.attack.magnitude': magnitude,
+                      'fdi_attacker.attack.start': 10.0})
+    d = detect(cols, exp)
+    m = detection_metrics(d, cols, exp)
+    dt = exp.dt
+    assert m['chi2_missed'] == m['cusum_missed'] == 0.0
+    assert m['chi2_false_alarms'] == m['cusum_false_alarms'] == 0.0
+    assert dt <= m['chi2_delay'] <= chi2_steps * dt * (1 + 1e-9)
+    assert dt <= m['cusum_delay'] <= cusum_steps * dt * (1 + 1e-9)
+
+
+def test_the_stepwise_detector_equals_the_offline_pass_bit_for_bit() -> None:
+    exp, cols = _run({'fdi_attacker.attack.start': 1.0}, duration=2.0)
+    d = detect(cols, exp)
+    det = Detector(exp)
+    ycols = [f'{c}_meas' for c in STATE_COLUMNS] if 'x_meas' in cols else list(STATE_COLUMNS)
+    for k in range(len(cols['t'])):
+        s = det.step(np.array([cols[c][k] for c in ycols]),
+                     np.array([cols[c][k] for c in REFERENCE_COLUMNS]),
+                     np.array([cols[w_hat_name(i + 1)][k] for i in range(4)]),
+                     float(cols['effort_cmd'][k]))
+        assert np.array_equal(s.residual, d.residual[k])
+        assert (s.z, s.chi2, s.cusum, s.sigma_hat) == (d.z[k], d.chi2[k], d.cusum[k],
+                                                        d.sigma_hat[k])
+        assert s.alarms == tuple(bool(d.alarms[t][k]) for t in TESTS)
+    assert det.first_alarms == d.first_alarm
