@@ -166,7 +166,8 @@ def _title(fig: Figure, stem: str, exp: Experiment) -> None:
 
 
 def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
-                  outdir: str | Path, *, options: FigureOptions | None = None) -> list[Path]:
+                  outdir: str | Path, *, options: FigureOptions | None = None,
+                  reference: Mapping[str, np.ndarray] | None = None) -> list[Path]:
     """Write the run's figures as PNG files into ``outdir`` (created if needed).
 
     Parameters
@@ -175,6 +176,8 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     exp : the experiment (name for titles, the attacker's W, the controller's Psi).
     outdir : directory for the files of :data:`PAPER_FIGURES`.
     options : formats, dpi and style (default: :func:`figure_options` from the environment).
+    reference : the run table of the same experiment without the attack (same rows), drawn
+        thin and grey in the error and weight figures; None for none.
 
     Returns
     -------
@@ -186,12 +189,19 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     col = {k: np.asarray(v, dtype=np.float64) for k, v in columns.items()}
+    ref = None
+    if reference is not None and len(reference.get('t', ())) == len(col['t']):
+        ref = {k: np.asarray(v, dtype=np.float64) for k, v in reference.items()}
     with _styled(opts):
-        return _paper_figures(col, exp, outdir, opts)
+        return _paper_figures(col, exp, outdir, opts, ref)
+
+
+REFERENCE_STYLE: dict[str, Any] = {'color': '0.55', 'lw': 0.9, 'ls': ':'}
+"""How the attack-free reference run is drawn."""
 
 
 def _paper_figures(col: dict[str, np.ndarray], exp: Experiment, outdir: Path,
-                   opts: FigureOptions) -> list[Path]:
+                   opts: FigureOptions, ref: dict[str, np.ndarray] | None = None) -> list[Path]:
     t = col['t']
     paths: list[Path] = []
 
@@ -218,7 +228,10 @@ def _paper_figures(col: dict[str, np.ndarray], exp: Experiment, outdir: Path,
               (r'$e_3 = \dot{x} - \dot{x}_d$', 'm/s'),
               (r'$e_4 = \dot{\theta} - \dot{\theta}_d$', 'rad/s')]
     fig, axes = _figure(4, height=1.9)
+    E_ref = error_matrix(ref) if ref is not None else None
     for j, (ax, (lab, unit)) in enumerate(zip(axes, labels, strict=True)):
+        if E_ref is not None:
+            ax.plot(t, E_ref[:, j], **REFERENCE_STYLE, label='without the attack')
         ax.plot(t, E[:, j], color=f'C{j}', label=lab)
         ax.axhline(0.0, color='k', lw=0.6)
         ax.set_ylabel(f'$e_{j + 1}$ ({unit})')
@@ -237,6 +250,11 @@ def _paper_figures(col: dict[str, np.ndarray], exp: Experiment, outdir: Path,
     W_hat = weight_matrix(col)
     comparable = weights_comparable(exp, W_hat.shape[1])
     fig, (ax,) = _figure()
+    W_ref = weight_matrix(ref) if ref is not None else None
+    if W_ref is not None and W_ref.shape == W_hat.shape:
+        for i in range(W_ref.shape[1]):
+            ax.plot(t, W_ref[:, i], **REFERENCE_STYLE,
+                    label=r'$\hat{W}$ without the attack' if i == 0 else None)
     for i in range(W_hat.shape[1]):
         ax.plot(t, W_hat[:, i], color=f'C{i}', label=rf'$\hat{{W}}_{i + 1}$')
         if comparable:

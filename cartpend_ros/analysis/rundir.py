@@ -114,6 +114,27 @@ def new_numbered_dir(parent: Path, stem: str) -> Path:
     raise InputError(msg)
 
 
+def attack_free_reference(exp: Experiment, columns: Mapping[str, np.ndarray]
+                          ) -> dict[str, np.ndarray] | None:
+    """The run table of ``exp`` without the attack, from the offline core (the figures draw it
+    as the reference); None when the run has no attack, when its controller is not ours (its
+    columns are NaN: an outside node in the controller's seat), or when the twin fails."""
+    from cartpend_ros.core.errors import CartpendError
+    from cartpend_ros.core.loop import simulate
+    from cartpend_ros.experiment import attack_free
+
+    if exp.fdi_attacker.attack.type == 'none' or 'sliding_surface' not in columns:
+        return None
+    if not np.isfinite(np.asarray(columns['sliding_surface'], dtype=np.float64)).any():
+        return None
+    try:
+        res = simulate(attack_free(exp))
+    except CartpendError:
+        return None
+    out = {k: np.asarray(v) for k, v in res.columns.items()}
+    return out if len(out.get('t', ())) == len(columns.get('t', ())) else None
+
+
 def write_run_dir(rundir: str | Path, exp: Experiment, columns: Mapping[str, np.ndarray], *,
                   extra_notes: Iterable[str] = ()) -> dict[str, float]:
     """Fill a run directory: config.yaml, table.csv, metrics.json, figures/*.png, report.md.
@@ -142,7 +163,8 @@ def write_run_dir(rundir: str | Path, exp: Experiment, columns: Mapping[str, np.
     write_table(rundir / 'table.csv', columns)
     metrics = compute_metrics(columns, exp)
     (rundir / 'metrics.json').write_text(metrics_json(metrics), encoding='utf-8')
-    figures = paper_figures(columns, exp, rundir / 'figures')
+    figures = paper_figures(columns, exp, rundir / 'figures',
+                            reference=attack_free_reference(exp, columns))
     write_report(rundir, exp, metrics, figures, notes=list(extra_notes))
     return metrics
 

@@ -38,6 +38,7 @@ The modules, from the bottom up:
 ``args``        a node's experiment from its ROS arguments (``--params-file`` ..., ``-p`` ...)
 ``dump``        an experiment as flat values, node parameters, an experiment file
 ``docs``        the parameter table and docs/parameters.md
+``variants``    the same experiment without the attack (the analysis's reference)
 ==============  ==================================================================================
 """
 
@@ -57,6 +58,7 @@ from cartpend_ros.experiment.load import (
 from cartpend_ros.experiment.overrides import OVERRIDE_NAME, parse_override
 from cartpend_ros.experiment.rcl import format_float, rcl_scalar
 from cartpend_ros.experiment.schema import SHARED, Kind, ParamSpec, Scalar, parameter_specs
+from cartpend_ros.experiment.variants import attack_free
 
 __all__ = [
     'OVERRIDE_NAME',
@@ -65,6 +67,7 @@ __all__ = [
     'Kind',
     'ParamSpec',
     'Scalar',
+    'attack_free',
     'dump_experiment',
     'experiment_file_values',
     'experiment_from_dict',
