@@ -1,7 +1,8 @@
 """The ``cartpend`` command line (interfaces.md, "Command line"): argparse in one place.
 
     cartpend sim CONFIG [--duration S] [--set NAME=VALUE ...] [--out DIR]
-    cartpend run CONFIG [--duration S] [--mode lockstep|realtime] [--set ...] [--out DIR]
+    cartpend run CONFIG [--duration S] [--mode lockstep|realtime] [--no-attacker]
+                 [--external NODE ...] [--set ...] [--out DIR]
     cartpend analyze BAG [--out DIR]
     cartpend compare RUN_DIR RUN_DIR ... [--out DIR]
     cartpend design CONFIG [--decay RATE] [--json] [--set ...] [--l-pinv]
@@ -36,7 +37,7 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from cartpend_ros.core.errors import CartpendError, InputError
-from cartpend_ros.core.topology import CONTROLLER, EFFORT, Graph
+from cartpend_ros.core.topology import CONTROLLER, EFFORT, PROCESS_NODES, Graph
 
 if TYPE_CHECKING:
     from cartpend_ros.core.design import DesignResult
@@ -186,6 +187,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--no-attacker', action='store_true',
                    help=f'run without the fdi_attacker: the controller publishes {EFFORT.name} '
                         f'itself ({remap})')
+    seats = [n.name for n in PROCESS_NODES if n.contract]
+    p.add_argument('--external', metavar='NODE', action='append', default=[], choices=seats,
+                   help=f'leave the seat of NODE ({", ".join(seats)}; repeatable) to an outside '
+                        'node: the rest of the graph starts, prints the ROS domain and the '
+                        "seat's contract (README, \"Seats for outside nodes\"), and waits until "
+                        'the DDS graph shows a node there (no handshake needed from it)')
     _add_set(p)
     _add_out(p, run_dir)
 

@@ -121,3 +121,33 @@ def test_clock_bytes() -> None:
     msg = deserialize_message(clock_bytes(5_000_000_001), Clock)
     assert (msg.clock.sec, msg.clock.nanosec) == (5, 1)
     assert raw_stamp_ns(clock_bytes(5_000_000_001)) == 5_000_000_001
+
+
+@pytest.mark.parametrize(('names', 'effort', 'want'), [
+    ([], [2.5], 2.5),  # no names: effort[0]
+    (['cart_slider', 'pendulum_joint'], [2.5, 0.0], 2.5),
+    (['pendulum_joint', 'cart_slider'], [0.0, 2.5], 2.5),  # by name
+    (['cart'], [2.5], 2.5),  # another joint name: effort[0]
+    (['cart_slider'], [], math.nan),  # the size of ours, but no effort
+    ([], [], math.nan),
+])
+def test_a_command_of_any_shape_decodes_to_its_force(names, effort, want) -> None:
+    from cartpend_ros.nodes.messages import decode_command
+
+    msg = JointState()
+    msg.name = names
+    msg.effort = effort
+    msg.position = [1.0] * len(names)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 1234, 567_891_234
+    t_ns, force = decode_command(codec(topology.EFFORT_CMD), serialize_message(msg))
+    assert t_ns == T_NS
+    assert force == want or (math.isnan(want) and math.isnan(force))
+
+
+def test_the_fixed_layout_refuses_a_message_of_the_same_size_and_another_shape() -> None:
+    layout = codec(topology.EFFORT_CMD)
+    msg = JointState()
+    msg.name = ['cart_slider']  # no effort: as many bytes as ours, other array lengths
+    data = serialize_message(msg)[:layout.size]
+    assert len(data) == layout.size and layout.decode(data) is None
+    assert layout.decode(layout.encode(T_NS, (), (), (1.5,))) == (T_NS, (), (), (1.5,))

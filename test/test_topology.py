@@ -116,5 +116,5 @@ def test_the_readme_topic_table_is_generated_from_the_declaration() -> None:
         assert f'`{t.name}`' in table
     assert '| `/effort` | sensor_msgs/JointState | reliable, keep-all | attacker → plant, ' \
            'recorder | yes |' in table
-    assert 'every node → plant' in table
+    assert 'every node → every node' in table  # /graph/ready: readiness and announcements
     assert 'w_hat_1 … w_hat_n' in table

@@ -19,6 +19,13 @@ the values; the label ``w_hat_*`` stands for ``w_hat_1 ... w_hat_n`` (n weights)
 Leaving a node out: a node with a ``bypass`` (the attacker) can be absent; its upstream
 publisher is then remapped from the bypass's first topic to its second (``effort_cmd:=effort``),
 and the run-table columns of the first topic are read from the second.
+
+Seats for outside nodes: a node with a ``contract`` (the controller, the attacker) can be
+*external*, its seat taken by a process that is not ours and speaks no handshake. Its presence is
+seen from the DDS graph only: it counts as a subscriber or publisher of the topics of its
+contract, and of nothing else. Its other publications are either published by a ``standin`` of
+ours (``/reference``: the plant) or optional (``/ismc/state``, ``/attack/signal``: recorded if
+they come, their columns NaN otherwise).
 """
 
 from __future__ import annotations
@@ -118,7 +125,8 @@ class Topic:
     ``publishers`` and ``subscribers`` are node names as declared (before any bypass); the
     ``columns`` are the run-table columns it carries; ``absent`` is the value of those columns
     when no node publishes it (NaN unless the run table defines one, e.g. no attack = 0);
-    ``optional``: a node that is not ours may take its publisher's seat without providing it.
+    ``standin``: the node of ours that publishes it when its publisher's seat is external (else
+    a topic outside that seat's contract is optional: see :meth:`Graph.optional`).
     """
 
     name: str
@@ -131,7 +139,7 @@ class Topic:
     layout: Layout | None = None
     columns: tuple[Column, ...] = ()
     absent: float = math.nan
-    optional: bool = False
+    standin: str | None = None
 
     @property
     def recorded(self) -> bool:
@@ -156,6 +164,8 @@ class Node:
     ``realtime``: 'critical' nodes (on the plant -> controller -> attacker -> plant path) run
     under SCHED_FIFO in realtime mode, 'background' ones at a lower priority. ``bypass``: the
     node may be left out, and then its input topic is remapped onto its output topic.
+    ``contract``: the topics an outside node taking this seat must subscribe to or publish (the
+    README's contract); empty: the seat cannot be taken from outside.
     """
 
     name: str
@@ -166,6 +176,7 @@ class Node:
     doc: str
     optional: bool = False
     bypass: tuple[str, str] | None = None
+    contract: tuple[str, ...] = ()
 
 
 # -- the topics ------------------------------------------------------------------------------
@@ -190,7 +201,7 @@ REFERENCE = Topic(
     (Column('x_ref', 'position', CART_JOINT), Column('theta_ref', 'position', PENDULUM_JOINT),
      Column('x_dot_ref', 'velocity', CART_JOINT),
      Column('theta_dot_ref', 'velocity', PENDULUM_JOINT),
-     Column('reference_input', 'effort', CART_JOINT)))
+     Column('reference_input', 'effort', CART_JOINT)), standin='plant')
 EFFORT_CMD = Topic('/effort_cmd', JOINT_STATE, DATA_QOS, ('ismc_controller',),
                    ('fdi_attacker', 'recorder'), 'step', 'effort [τ_cmd,k], N', _CMD,
                    (Column('effort_cmd', 'effort', CART_JOINT),))
@@ -200,7 +211,8 @@ EFFORT = Topic('/effort', JOINT_STATE, DATA_QOS, ('fdi_attacker',), ('plant', 'r
 PLANT_STATE = Topic(
     '/plant/state', JOINT_STATE, DATA_QOS, ('plant',), ('recorder',), 'step',
     'the true state x_k: position [x, θ], velocity [ẋ, θ̇], effort [force the actuator applied '
-    'over [t_k, t_k + dt] (N), 1 if its force limit clipped it]; after /effort k', _JS,
+    'over [t_k, t_k + dt] (N), 1 if its force limit clipped it]; after '
+    f'{EFFORT.name} k', _JS,
     (Column('x', 'position', CART_JOINT), Column('theta', 'position', PENDULUM_JOINT),
      Column('x_dot', 'velocity', CART_JOINT), Column('theta_dot', 'velocity', PENDULUM_JOINT),
      Column('effort_applied', 'effort', CART_JOINT),
@@ -229,8 +241,9 @@ PLANT_STATUS = Topic(
             'run'), 9, labelled=True))
 EXPERIMENT = Topic('/experiment', STRING, None, ('recorder',), (), 'bag',
                    'the resolved experiment (YAML), the bag\'s first message')
-READY = Topic('/graph/ready', STRING, LATCHED_QOS, _GRAPH_NODES, ('plant',), 'control',
-              'readiness handshake: a node\'s name once its endpoints have matched')
+READY = Topic('/graph/ready', STRING, LATCHED_QOS, _GRAPH_NODES, _GRAPH_NODES, 'control',
+              'readiness handshake: a node\'s name once its endpoints have matched, and the '
+              'values it runs (JSON)')
 PROGRESS = Topic('/recorder/progress', INT64_ARRAY, LATCHED_QOS, ('recorder',), ('plant',),
                  'control', '[steps fully recorded, run] (lockstep flow control; run: the '
                  'run\'s identity)')
@@ -244,10 +257,10 @@ PLANT = Node('plant', 'plant', 'plant', 'plant', 'critical',
              'cart-pendulum simulator (linear or nonlinear), time master')
 CONTROLLER = Node('ismc_controller', 'controller', 'ismc_controller', 'controller', 'critical',
                   'reference model + adaptive integral sliding-mode controller + weight '
-                  'estimator')
+                  'estimator', contract=(JOINT_STATES.name, EFFORT_CMD.name))
 ATTACKER = Node('fdi_attacker', 'attacker', 'fdi_attacker', 'attacker', 'critical',
                 'man in the middle on the effort path', optional=True,
-                bypass=(EFFORT_CMD.name, EFFORT.name))
+                bypass=(EFFORT_CMD.name, EFFORT.name), contract=(EFFORT_CMD.name, EFFORT.name))
 RECORDER = Node('recorder', 'recorder', 'recorder', 'recorder', 'background',
                 'records every topic of the graph to an MCAP rosbag2 bag', optional=True)
 SUPERVISOR = Node('cartpend_supervisor', 'supervisor', None, None, 'none',
@@ -285,9 +298,11 @@ def node(name: str) -> Node:
 # -- a graph: the seats that are taken ---------------------------------------------------------
 @dataclass(frozen=True)
 class Graph:
-    """The graph with some of the optional seats left empty; every derived count and list."""
+    """The graph with some of the optional seats left empty and some taken by outside nodes
+    (``external``, a subset of ``present``); every derived count and list."""
 
     present: frozenset[str] = field(default_factory=lambda: frozenset(n.name for n in NODES))
+    external: frozenset[str] = frozenset()
 
     def __post_init__(self) -> None:
         for name in self.present:
@@ -296,14 +311,23 @@ class Graph:
             if not n.optional and n.name not in self.present:
                 msg = f'node {n.name} cannot be left out of the graph'
                 raise ValueError(msg)
+        for name in self.external:
+            if not node(name).contract:
+                msg = f'the seat of {name} cannot be taken by an outside node'
+                raise ValueError(msg)
+            if name not in self.present:
+                msg = f'node {name} is left out: its seat cannot be external'
+                raise ValueError(msg)
 
     @classmethod
     def of(cls, *, attacker: bool = True, recorder: bool = True,
-           supervised: bool = True) -> Graph:
-        """The graph with or without the attacker, the recorder and the supervisor."""
+           supervised: bool = True, external: Iterable[str] = ()) -> Graph:
+        """The graph with or without the attacker, the recorder and the supervisor; the seats
+        named in ``external`` taken by outside nodes."""
         left_out = {ATTACKER.name: attacker, RECORDER.name: recorder,
                     SUPERVISOR.name: supervised}
-        return cls(frozenset(n.name for n in NODES if left_out.get(n.name, True)))
+        return cls(frozenset(n.name for n in NODES if left_out.get(n.name, True)),
+                   frozenset(external))
 
     @classmethod
     def from_recorded(cls, topics: Iterable[str]) -> Graph:
@@ -322,6 +346,40 @@ class Graph:
     def has(self, name: str) -> bool:
         """Whether seat ``name`` is taken."""
         return name in self.present
+
+    def ours(self, name: str) -> bool:
+        """Whether seat ``name`` is taken by a node of ours (a process the graph starts)."""
+        return name in self.present and name not in self.external
+
+    def _in_seat(self, name: str, topic_name: str) -> bool:
+        """Whether seat ``name`` has its endpoint on ``topic_name`` here: it is ours, or the
+        topic is in the contract of the outside node that took it."""
+        return self.ours(name) or (name in self.external and topic_name in node(name).contract)
+
+    def _publishers_of(self, t: Topic) -> list[str]:
+        out = [p for p in t.publishers if self._in_seat(p, t.name)]
+        if t.standin is not None and not out and any(p in self.external for p in t.publishers):
+            out.append(t.standin)
+        return out
+
+    def optional(self, t: Topic) -> bool:
+        """Whether ``t`` may or may not come: an outside node's publication outside its contract
+        that no node of ours stands in for (recorded if it comes, its columns NaN if not)."""
+        return (t.standin is None and not self._publishers_of(t)
+                and any(p in self.external for p in t.publishers))
+
+    def stands_in(self, name: str) -> tuple[Topic, ...]:
+        """The topics node ``name`` publishes in place of an outside node."""
+        return tuple(t for t in TOPICS if t.standin == name and name in self._publishers_of(t))
+
+    def contract(self, name: str) -> tuple[list[str], list[str]]:
+        """(subscribes, publishes): the topic names an outside node in seat ``name`` must
+        subscribe to and publish in this graph (after the bypasses)."""
+        n = node(name)
+        subs = [t.name for t in TOPICS if t.name in n.contract and name in t.subscribers]
+        pubs = [self.resolve(t.name) for t in TOPICS
+                if t.name in n.contract and name in t.publishers]
+        return subs, pubs
 
     @cached_property
     def remaps(self) -> Mapping[str, str]:
@@ -346,12 +404,13 @@ class Graph:
 
     def publishers(self, name: str) -> list[str]:
         """Present nodes that publish on topic ``name`` (after the bypasses)."""
-        return [p for t in TOPICS for p in t.publishers
-                if p in self.present and self.resolve(t.name) == name]
+        return [p for t in TOPICS for p in self._publishers_of(t)
+                if self.resolve(t.name) == name]
 
     def subscribers(self, name: str) -> list[str]:
-        """Present nodes that subscribe to topic ``name``."""
-        return [s for t in TOPICS if t.name == name for s in t.subscribers if s in self.present]
+        """Present nodes that subscribe to topic ``name`` (an outside one: by contract)."""
+        return [s for t in TOPICS if t.name == name for s in t.subscribers
+                if self._in_seat(s, name)]
 
     def expected_subscribers(self, name: str) -> int:
         """Subscriptions a publisher on ``name`` must see before step 0 (0: no check)."""
@@ -368,29 +427,54 @@ class Graph:
         return len(self.publishers(name))
 
     def recorded(self) -> tuple[Topic, ...]:
-        """The topics the recorder subscribes to: recorded kinds with a publisher here."""
-        return tuple(t for t in TOPICS if t.recorded and self.publishers(t.name))
+        """The topics the recorder subscribes to: recorded kinds with a publisher here, and the
+        :meth:`optional` ones."""
+        return tuple(t for t in TOPICS if t.recorded
+                     and (self.publishers(t.name) or self.optional(t)))
 
-    def per_step(self) -> tuple[Topic, ...]:
-        """The recorded topics with one message per step."""
-        return tuple(t for t in self.recorded() if t.kind == 'step')
+    def per_step(self, realtime: bool = False) -> tuple[Topic, ...]:
+        """The recorded topics with one message per step (what a complete bag holds); in
+        ``realtime`` not those an outside node paces (:meth:`paced_outside`)."""
+        paced = self.paced_outside() if realtime else frozenset()
+        return tuple(t for t in self.recorded() if t.kind == 'step' and not self.optional(t)
+                     and t.name not in paced)
+
+    def paced_outside(self) -> frozenset[str]:
+        """The step topics whose messages an outside node paces: what it publishes, and what a
+        node of ours (not the time master) publishes on what it brings. In realtime they hold
+        as many messages as it sent (lockstep: one per step, the plant waits for them)."""
+        paced = {p for name in self.external for p in self.contract(name)[1]}
+        grown = True
+        while grown:
+            grown = False
+            for t in TOPICS:
+                name = self.resolve(t.name)
+                if t.kind != 'step' or name in paced:
+                    continue
+                if any(p != TIME_MASTER and p in self._publishers_of(t)
+                       and any(p in u.subscribers and self.ours(p) for u in TOPICS
+                               if u.name in paced) for p in t.publishers):
+                    paced.add(name)
+                    grown = True
+        return frozenset(paced)
 
     def peers(self) -> frozenset[str]:
-        """The nodes whose readiness the time master waits for."""
+        """The nodes whose readiness the time master waits for (outside nodes send none)."""
         return frozenset(p for p in READY.publishers
-                         if p in self.present and p != TIME_MASTER)
+                         if self.ours(p) and p != TIME_MASTER)
 
     def column_sources(self, n_weights: int) -> dict[str, tuple[Topic, Column]]:
         """Run-table column -> (the topic recorded in this graph that carries it, where).
 
         A column of a bypassed topic comes from the topic it was remapped onto; a column whose
-        topic has no publisher here is missing (see :attr:`Topic.absent`).
+        topic has no publisher here is missing (see :attr:`Topic.absent`); an
+        :meth:`optional` topic is a source (NaN where it did not come).
         """
         out: dict[str, tuple[Topic, Column]] = {}
         for t in TOPICS:
             for c in t.columns_for(n_weights):
                 src = _find(self.resolve(t.name))
-                if src is not None and self.publishers(src.name):
+                if src is not None and (self.publishers(src.name) or self.optional(src)):
                     out[c.column] = (src, c)
         return out
 
@@ -422,6 +506,11 @@ def _content(t: Topic) -> str:
     return f'[{labels}]: {t.doc}'
 
 
+def _optional_outside(t: Topic) -> bool:
+    """Whether an outside node in ``t``'s publisher's seat may leave ``t`` out."""
+    return Graph.of(external=[p for p in t.publishers if node(p).contract]).optional(t)
+
+
 def topic_table() -> str:
     """The README's topic table (Markdown), generated from :data:`TOPICS`."""
     label = {n.name: n.label for n in NODES}
@@ -430,9 +519,12 @@ def topic_table() -> str:
     for t in TOPICS:
         pubs = ('every node' if t.publishers == _GRAPH_NODES
                 else ', '.join(label[p] for p in t.publishers))
-        subs = ', '.join(label[s] for s in t.subscribers) or 'bag'
+        if t.standin is not None:
+            pubs += f' (or {label[t.standin]}, for an outside one)'
+        subs = ('every node' if t.subscribers == _GRAPH_NODES
+                else ', '.join(label[s] for s in t.subscribers) or 'bag')
         qos = t.qos.describe() if t.qos is not None else '—'
-        opt = ' (optional)' if t.optional else ''
+        opt = ' (optional outside)' if _optional_outside(t) else ''
         rows.append(f'| `{t.name}` | {_short_type(t)} | {qos} | {pubs} → {subs} | '
                     f'{"yes" if t.kind == "step" else "no"}{opt} | {_content(t)} |')
     return '\n'.join(rows) + '\n'

@@ -9,19 +9,21 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
 
 from cartpend_ros.core import topology
-from cartpend_ros.core.errors import GraphError
+from cartpend_ros.core.errors import GraphError, InputError
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.topology import Graph
 from cartpend_ros.graph.dds import dds_variables, graph_environment, write_profile
 from cartpend_ros.graph.domains import allocate_domain
 from cartpend_ros.graph.listener import StatusListener
 from cartpend_ros.graph.processes import NodeProcess, start_node, write_runtime_params
+from cartpend_ros.graph.seats import Seat, instructions, seats, write_run_info
 from cartpend_ros.graph.shm import ShmTracker, remove_shm_files
 from cartpend_ros.progress import Progress
 
@@ -34,7 +36,8 @@ RECORDER_CLOSE_S = 30.0  # wall time for the recorder to drain, close and exit a
 # own watchdog names a stopped controller or attacker first; this names a stopped plant or
 # recorder, which nothing else would see for long (the plant waits 30 s for a recorder).
 STOPPED_MIN_S = 3.0
-STATE_CHECK_S = 0.5  # how often the supervisor reads its nodes' process states
+STATE_CHECK_S = 0.5  # how often the supervisor reads its nodes' process states (and seats)
+SEAT_REMINDER_S = 30.0  # while an outside seat is empty: how often the supervisor says so
 SILENCE_MARGIN_S = 15.0  # beyond the plant's longest silence of its own (load, scheduling)
 RUNTIME_PARAMS = 'graph_params.yaml'  # in logs/: the runtime parameters every node is given
 
@@ -122,14 +125,18 @@ def _progress(n: int, dt: float, tty: bool, quiet: bool) -> Progress:
 
 
 def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True,
-                         quiet: bool = False) -> GraphRun:
+                         external: Sequence[str] = (), quiet: bool = False) -> GraphRun:
     """Run ``exp`` through the real graph into ``rundir`` (which holds ``config.yaml``).
 
-    Returns the :class:`GraphRun`; raises :class:`Interrupted` on SIGINT/SIGTERM after the graph
-    has been stopped cleanly (the bag is closed and readable).
+    ``external``: seats left to outside nodes (``ismc_controller``, ``fdi_attacker``): the rest
+    is started, the run's domain and each seat's contract printed, and the run waits (without
+    a time limit, until Ctrl-C) for the DDS graph to show them (:mod:`~cartpend_ros.graph.seats`).
+    ``rundir/run.json`` holds the domain either way. Returns the :class:`GraphRun`; raises
+    :class:`Interrupted` on SIGINT/SIGTERM after the graph has been stopped cleanly (the bag is
+    closed and readable).
     """
     from cartpend_ros.experiment import dump_experiment
-    from cartpend_ros.nodes.common import SUPERVISOR_PID
+    from cartpend_ros.nodes.common import EXTERNAL, SUPERVISOR_PID
 
     config = rundir / 'config.yaml'
     if not config.exists():
@@ -137,13 +144,20 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
     bag, logs = rundir / 'bag', rundir / 'logs'
     run_id = new_run_id()
     profile = write_profile(logs)
+    graph = Graph.of(attacker=attacker, recorder=True, supervised=True, external=external)
     runtime = write_runtime_params(logs / RUNTIME_PARAMS, {
         '/**': {'graph.attacker': attacker, 'graph.name': exp.name, 'graph.supervised': True,
-                'graph.run_id': run_id},
+                'graph.run_id': run_id, EXTERNAL: ','.join(sorted(graph.external))},
         topology.RECORDER.name: {'output': str(bag)},  # node-specific: beats the experiment
     })
     lease = allocate_domain()
     env = graph_environment(lease.domain_id, profile=profile)
+    variables = dds_variables(lease.domain_id, profile)
+    outside = seats(graph)
+    write_run_info(rundir, lease.domain_id, run_id, [s.name for s in outside], variables)
+    if outside or not quiet:
+        print(instructions(rundir, config, lease.domain_id, variables, outside,
+                           exp.mode == 'lockstep'), file=sys.stderr, flush=True)
     supervisor = f'{SUPERVISOR_PID}:={os.getpid()}'  # an integer: safe on the command line
     procs: dict[str, NodeProcess] = {}
     shm = ShmTracker(lambda: [p.popen.pid for p in procs.values() if p.alive()])
@@ -152,16 +166,14 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
     result = GraphRun(rundir, bag, 1)
     with SignalGuard() as guard:
         try:
-            graph = Graph.of(attacker=attacker, recorder=True, supervised=True)
             # The listener first: the plant waits for it (graph.supervised) before step 0.
-            listener = StatusListener(lease.domain_id, run_id,
-                                      dds_variables(lease.domain_id, profile))
+            listener = StatusListener(lease.domain_id, run_id, variables)
             for name in NODES:
-                if graph.has(name):
+                if graph.ours(name):
                     extra = [*graph.remap_args(name), '-p', supervisor]
                     procs[name] = start_node(name, (config, runtime), logs, env, extra,
                                              pass_fds=(lease.fd,))
-            result = _supervise(exp, procs, listener, tty, quiet, shm)
+            result = _supervise(exp, procs, listener, tty, quiet, shm, outside)
             result.rundir, result.bag = rundir, bag
         finally:
             guard.hold()
@@ -177,8 +189,11 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
 
 
 def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusListener,
-               tty: bool, quiet: bool, shm: ShmTracker) -> GraphRun:
+               tty: bool, quiet: bool, shm: ShmTracker, outside: Sequence[Seat] = ()
+               ) -> GraphRun:
     t0 = time.monotonic()
+    empty = list(outside)  # outside seats not taken yet: no start timeout meanwhile
+    reminded = t0
     n = exp.n_steps()
     bar = _progress(n, exp.dt, tty, quiet)
     recorder = procs[topology.RECORDER.name]
@@ -212,6 +227,19 @@ def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusL
         now = time.monotonic()
         if now >= next_check:
             next_check = now + STATE_CHECK_S
+            if empty:
+                # once stepping has begun the seats are taken (the plant's counts hold)
+                for seat in [s for s in empty if s.check(listener.node) or started]:
+                    empty.remove(seat)
+                    print(f'outside {seat.name}: seen ({", ".join(seat.seen_as) or "stepping"})',
+                          file=sys.stderr, flush=True)
+                if not empty:
+                    t0 = now  # the start timeout runs from the last seat taken
+                elif now - reminded >= SEAT_REMINDER_S:
+                    reminded = now
+                    print('still waiting for outside ' + '; '.join(
+                        f'{s.name} ({s.describe()})' for s in empty), file=sys.stderr,
+                        flush=True)
             for p in procs.values():
                 if (held := p.stopped_for(now)) >= stopped_s:
                     return _failure(procs, p, None, listener,
@@ -223,7 +251,7 @@ def _supervise(exp: Experiment, procs: dict[str, NodeProcess], listener: StatusL
             return _failure(procs, plant, None, listener,
                             f'made no progress: no {topology.PLANT_STATUS.name} for '
                             f'{now - listener.last_at:.0f} s')
-        if not started and now - t0 > READY_TIMEOUT_S:
+        if not started and not empty and now - t0 > READY_TIMEOUT_S:
             waiting = ', '.join(p.name for p in procs.values())
             raise GraphError(f'the graph did not start within {READY_TIMEOUT_S:.0f} s '
                              f'(nodes: {waiting}); see {recorder.log.parent}')
@@ -280,7 +308,8 @@ def _stop_all(procs: dict[str, NodeProcess]) -> None:
 
 # -- the command -------------------------------------------------------------------------------
 def run_graph(args: Any) -> int:
-    """``cartpend run CONFIG [--duration S] [--mode M] [--set ...] [--out DIR]``.
+    """``cartpend run CONFIG [--duration S] [--mode M] [--external NODE ...] [--set ...]
+    [--out DIR]``.
 
     Unlike ``sim``, ``analyze`` and ``compare``, the run directory is written in place while
     the graph runs, so that its logs and bag can be followed; bad input is refused before it
@@ -296,12 +325,17 @@ def run_graph(args: Any) -> int:
     if getattr(args, 'mode', None):
         overrides['mode'] = args.mode
     exp = load_experiment(args.config, overrides)
+    attacker = not getattr(args, 'no_attacker', False)
+    external = list(dict.fromkeys(getattr(args, 'external', None) or []))
+    if not attacker and topology.ATTACKER.name in external:
+        msg = f'--external {topology.ATTACKER.name} and --no-attacker: the seat is left out'
+        raise InputError(msg)
     rundir = new_run_dir(args.out, exp.name)
     print(f'run directory: {rundir}', file=sys.stderr)
     if notice := compile_notice():
         print(f'{notice} (each node, before the graph starts)', file=sys.stderr, flush=True)
     try:
-        res = run_experiment_graph(exp, rundir, attacker=not getattr(args, 'no_attacker', False))
+        res = run_experiment_graph(exp, rundir, attacker=attacker, external=external)
     except Interrupted as exc:
         for s in SignalGuard.SIGNALS:  # the graph is down: more Ctrl-C only cut the message
             signal.signal(s, signal.SIG_IGN)

@@ -5,6 +5,9 @@ intercepted command of the same step), computes sigma_k with
 :class:`~cartpend_ros.core.runtime.AttackerRuntime` and publishes ``/effort`` k
 (tau_cmd + sigma) and the ground truth ``/attack/signal`` k ([sigma, active]). With
 ``attack.type: none`` it forwards the command unchanged. Nothing non-finite is forwarded.
+A command may be any JointState (the force: the effort named ``cart_slider``, else
+``effort[0]``); in realtime, from an outside controller (``graph.external``), with any stamp: one
+that names no open step answers the latest state.
 
 With ``interface: float64_multi_array`` or ``float64`` (ros2_control's forward_command_controller
 ``commands``, one value per joint, or a single force) it is a plain man in the middle for any
@@ -25,7 +28,7 @@ import numpy as np
 from cartpend_ros.core import topology
 from cartpend_ros.core.runtime import AttackerRuntime
 from cartpend_ros.nodes.common import GraphNode, run_node
-from cartpend_ros.nodes.messages import codec, decode_joint_state
+from cartpend_ros.nodes.messages import codec, decode_command, decode_joint_state
 
 
 class AttackerNode(GraphNode):
@@ -51,6 +54,9 @@ class AttackerNode(GraphNode):
         self.effort_layout = codec(topology.EFFORT)
         self.effort_pub = self.publisher(topology.EFFORT)
         self.signal_pub = self.publisher(topology.ATTACK_SIGNAL)
+        # realtime, an outside controller: its commands may carry any stamp
+        self.stamp_free = self.exp.mode == 'realtime' and any(
+            p in self.graph.external for p in self.graph.publishers(topology.EFFORT_CMD.name))
         self.subs = [self.subscription(topology.JOINT_STATES, self.on_state),
                      self.subscription(topology.REFERENCE, self.on_reference),
                      self.subscription(topology.EFFORT_CMD, self.on_command)]
@@ -69,9 +75,30 @@ class AttackerNode(GraphNode):
         self.try_join()
 
     def on_command(self, data: bytes) -> None:
-        t_ns, _, _, e = decode_joint_state(self.cmd_layout, data)
-        self.cmds[t_ns] = e[0]
+        t_ns, tau = decode_command(self.cmd_layout, data)
+        if self.stamp_free:
+            answered = self.answered(t_ns)
+            if answered is None:
+                return
+            t_ns = answered
+        self.cmds[t_ns] = tau
         self.try_join()
+
+    def answered(self, t_ns: int) -> int | None:
+        """Realtime, an outside controller: the stamp of the state a command answers, the one
+        its stamp names if still open, else the latest heard (None: nothing open); the open
+        steps before it are given up (the plant counts them missing)."""
+        if t_ns not in self.states:
+            if not self.states:
+                return None
+            t_ns = max(self.states)
+        k = t_ns // self.dt_ns
+        if k > self.next_k:
+            for held in (self.states, self.refs, self.cmds):
+                for old in [s for s in held if s < t_ns]:
+                    del held[old]
+            self.next_k = k
+        return t_ns
 
     def try_join(self) -> None:
         """Answer every step, in order, whose three inputs have arrived."""

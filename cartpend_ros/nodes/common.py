@@ -15,7 +15,9 @@ true), ``graph.name`` (the experiment's name, for the bag's metadata), ``graph.s
 then waits for as well), ``graph.run_id`` (int, default 0: none; the run's identity, stamped
 into ``/plant/status`` and ``/graph/ready``: a node acts only on control messages of its own run)
 and ``graph.supervisor_pid`` (int, default 0: none; the node ends when that process, its
-parent, is gone: ``PR_SET_PDEATHSIG`` at start and a check of the parent on a timer).
+parent, is gone: ``PR_SET_PDEATHSIG`` at start and a check of the parent on a timer);
+``graph.external`` (string, default '': the seats taken by outside nodes, comma-separated, e.g.
+``ismc_controller``; no node waits for their readiness: see ``topology.Graph``).
 
 The supervisor gives its runtime parameters in a parameters file of their own whose first line
 is :data:`RUNTIME_HEADER` (paths and names reach rcl quoted, never as ``-p name:=value``); such
@@ -29,8 +31,8 @@ import gc
 import importlib
 import os
 import sys
+import time
 from collections.abc import Callable, Sequence
-from dataclasses import replace
 from functools import cache
 from typing import Any
 
@@ -47,17 +49,38 @@ from cartpend_ros.core import topology
 from cartpend_ros.core.errors import CartpendError, InputError
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.topology import Graph, Qos, Topic
+from cartpend_ros.nodes.announce import (
+    REFUSAL,
+    Announcement,
+    announcement,
+    disagreement_error,
+    missing_nodes,
+    parse_announcement,
+    waiting_text,
+)
+from cartpend_ros.nodes.realtime import (
+    process_threads,
+    set_background,
+    set_realtime_priority,
+)
 
 RCLError = rclpy_implementation.RCLError
 
 SUPERVISOR_PID = 'graph.supervisor_pid'
 RUN_ID = 'graph.run_id'
+EXTERNAL = 'graph.external'
+KEEP_SPINNING = 'graph.keep_spinning'
 RUNTIME_PARAMETERS = ('use_sim_time', 'graph.attacker', 'graph.recorder', 'graph.name',
-                      'graph.supervised', RUN_ID, SUPERVISOR_PID)
+                      'graph.supervised', RUN_ID, SUPERVISOR_PID, EXTERNAL, KEEP_SPINNING)
 RUNTIME_HEADER = '# cartpend_ros: runtime parameters of a graph run (not an experiment)'
 PARENT_CHECK_S = 0.5  # how often a supervised node checks that its supervisor still lives
 # Lockstep flow control: wall s without /recorder/progress while the plant is held back.
 RECORDER_SILENT_MIN_S = 30.0
+# A node started by hand, after done: the plant lingers this long without a recorder (its last
+# messages are delivered), and waits at most END_WAIT_S for the recorder to close the bag.
+LINGER_S = 1.0
+END_WAIT_S = 60.0
+END_CHECK_S = 0.1
 
 
 def longest_plant_silence_s(exp: Experiment) -> float:
@@ -95,12 +118,10 @@ def message_class(type_name: str) -> Any:
 
 
 def params_files(argv: Sequence[str]) -> list[str]:
-    """Paths given with ``--params-file`` among the ROS arguments."""
-    out = []
-    for i, a in enumerate(argv):
-        if a == '--params-file' and i + 1 < len(argv):
-            out.append(argv[i + 1])
-    return out
+    """Paths given with ``--params-file`` in the ``--ros-args`` sections, in order."""
+    from cartpend_ros.experiment import ros_arguments
+
+    return [v for o, v in ros_arguments(argv) if o == '--params-file']
 
 
 def is_runtime_file(path: str) -> bool:
@@ -115,6 +136,11 @@ def is_runtime_file(path: str) -> bool:
 def experiment_files(argv: Sequence[str]) -> list[str]:
     """The ``--params-file`` paths that are experiments (not runtime parameters)."""
     return [p for p in params_files(argv) if not is_runtime_file(p)]
+
+
+def runtime_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths that are a supervisor's runtime parameters."""
+    return [p for p in params_files(argv) if is_runtime_file(p)]
 
 
 def supervisor_pid(argv: Sequence[str]) -> int:
@@ -140,84 +166,14 @@ def die_with_parent(pid: int) -> bool:
     return os.getppid() == pid
 
 
+def external_seats(value: str) -> list[str]:
+    """The seats named in ``graph.external`` (comma-separated node names; '' for none)."""
+    return [s.strip() for s in value.split(',') if s.strip()]
+
+
 def ready_token(name: str, run_id: int) -> str:
     """What node ``name`` announces on /graph/ready: its name, and its run's identity."""
     return f'{name} {run_id}' if run_id else name
-
-
-def _parameter_value(v: Any) -> Any:
-    """A parameter's value as the loader takes it (arrays as lists)."""
-    if isinstance(v, (str, bool, int, float)):
-        return v
-    return list(v)
-
-
-def process_threads() -> list[int]:
-    """Thread ids of this process (Linux: /proc/self/task)."""
-    try:
-        return [int(t) for t in os.listdir('/proc/self/task')]
-    except OSError:
-        return [0]
-
-
-def set_realtime_priority(priority: int) -> str:
-    """Put every thread of this process (the executor's and the DDS threads) under SCHED_FIFO
-    at ``priority``; '' on success, else why not (the caller warns and runs on).
-
-    Linux scheduling policy is per thread and threads inherit it when they are created, so the
-    threads that exist are set one by one; call again after threads have been started.
-    """
-    if not hasattr(os, 'sched_setscheduler'):
-        return 'this platform has no sched_setscheduler'
-    param = os.sched_param(priority)
-    for tid in process_threads():
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
-        except ProcessLookupError:
-            continue  # the thread ended meanwhile
-        except OSError as exc:
-            return (f'SCHED_FIFO {priority} refused ({exc.strerror}); needs root or '
-                    'CAP_SYS_NICE (e.g. an rtprio limit in /etc/security/limits.conf)')
-    return ''
-
-
-class CpuLatencyRequest:
-    """A PM QoS request for at most ``us`` microseconds of CPU wake-up latency, held while the
-    object is open (the kernel drops it when /dev/cpu_dma_latency is closed).
-
-    With 0 the idle CPUs poll instead of halting. On a virtual machine a halted vCPU costs a
-    trip through the hypervisor to wake up; measured here on a realtime 1 kHz run: 98.5 % of
-    the periods on time without the request, 99.5 % with it. The price is idle CPUs that spin.
-    """
-
-    PATH = '/dev/cpu_dma_latency'
-
-    def __init__(self, us: int) -> None:
-        self.fd: int | None = None
-        self.error = ''
-        try:
-            self.fd = os.open(self.PATH, os.O_WRONLY)
-            os.write(self.fd, int(us).to_bytes(4, sys.byteorder, signed=True))
-        except OSError as exc:
-            self.error = f'{self.PATH}: {exc.strerror}'
-            self.close()
-
-    def close(self) -> None:
-        if self.fd is not None:
-            with contextlib.suppress(OSError):
-                os.close(self.fd)
-            self.fd = None
-
-
-def set_background(niceness: int) -> None:
-    """Lower the priority of every thread of this process to ``niceness`` (nice is per thread
-    on Linux)."""
-    for tid in process_threads():
-        try:
-            if os.getpriority(os.PRIO_PROCESS, tid) < niceness:
-                os.setpriority(os.PRIO_PROCESS, tid, niceness)
-        except OSError:
-            continue
 
 
 class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
@@ -233,15 +189,24 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         self.done = Future()
         self.run_id = int(self._runtime(RUN_ID, 0))
         self.supervisor_pid = int(self._runtime(SUPERVISOR_PID, 0))
+        self.keep_spinning = bool(self._runtime(KEEP_SPINNING, False))
+        self.states_heard = 0  # /joint_states samples taken (ends a node started by hand)
         self.graph = Graph.of(attacker=bool(self._runtime('graph.attacker', True)),
                               recorder=bool(self._runtime('graph.recorder', True)),
-                              supervised=bool(self._runtime('graph.supervised', False)))
-        self.exp, self.file_experiment = self._load_experiment(node_name, argv)
+                              supervised=bool(self._runtime('graph.supervised', False)),
+                              external=external_seats(str(self._runtime(EXTERNAL, ''))))
+        self.exp = self._load_experiment(node_name, argv)
         self.n_steps = self.exp.n_steps()
         self._ready_checks: list[tuple[str, Callable[[], int], int]] = []
         self._ready_pub = self.create_publisher(String, topology.READY.name,
                                                 ros_qos(topology.READY.qos))
+        # what the other nodes of this run announce they run (nodes/announce.py)
+        self.heard_tokens: set[str] = set()
+        self.announced: dict[str, Announcement] = {}
+        self._announce_sub = self.subscription(topology.READY, self._on_announcement, raw=False)
         self._ready_timer: Any = None
+        self._states_sub: Any = None
+        self._end_timer: Any = None
         self._ready_sent = False
         self._waiting_logged = 0
         self._sched_logged = False
@@ -268,8 +233,18 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         """A subscription to a declared topic (raw CDR bytes unless ``raw=False``), with its
         readiness check; on ``node`` instead of this node if given."""
         owner = self if node is None else node
+        if topic is topology.JOINT_STATES and node is None:
+            inner = callback
+
+            def callback(msg: Any) -> None:
+                self.states_heard += 1
+                inner(msg)
+
+            self._states_sub = None  # set below
         sub = owner.create_subscription(message_class(topic.type), topic.name, callback,
                                         _qos_of(topic), raw=raw)
+        if topic is topology.JOINT_STATES and node is None:
+            self._states_sub = sub
         self.expect_publisher(sub, self.graph.expected_publishers(sub.topic_name))
         return sub
 
@@ -301,20 +276,15 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
             return self.get_parameter(name).value
         return default
 
-    def _load_experiment(self, node_name: str, argv: Sequence[str]
-                         ) -> tuple[Experiment, Experiment | None]:
-        from cartpend_ros.experiment import experiment_from_node_parameters, load_experiment
+    def _load_experiment(self, node_name: str, argv: Sequence[str]) -> Experiment:
+        """The experiment this node runs: its parameters files in order, then its ``-p`` values
+        on top, each checked like a value in a file (:func:`experiment_from_ros_args`)."""
+        from cartpend_ros.experiment import experiment_from_ros_args
 
-        whole = None
-        for path in experiment_files(argv):
-            whole = load_experiment(path)  # validates the whole file, every node's section
-        names = self.list_parameters([], 0).names
-        values = {n: _parameter_value(self.get_parameter(n).value) for n in names
-                  if n not in RUNTIME_PARAMETERS}
-        name = str(self._runtime('graph.name', whole.name if whole is not None else 'experiment'))
-        if whole is not None:
-            whole = replace(whole, name=name)
-        return experiment_from_node_parameters(node_name, values, name=name), whole
+        name = self._runtime('graph.name', None)
+        return experiment_from_ros_args(node_name, argv, runtime_files=runtime_files(argv),
+                                        runtime=RUNTIME_PARAMETERS,
+                                        name=None if name is None else str(name))
 
     # -- readiness ------------------------------------------------------------------------
     def expect_subscribers(self, pub: Any, count: int) -> None:
@@ -339,6 +309,21 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         """Checks that do not hold yet, e.g. ``'/effort subscribers 1/2'``."""
         return [f'{what} {f()}/{n}' for what, f, n in self._ready_checks if f() < n]
 
+    def waiting_for(self) -> list[str]:
+        """Peers whose readiness the node still waits for once its endpoints have matched."""
+        return []
+
+    def _log_waiting(self, missing: list[str]) -> None:
+        self._waiting_logged += 1
+        if self._waiting_logged % 250 != 0:  # every 5 s
+            return
+        try:
+            nodes = (missing_nodes(self, self.graph, self._ready_checks) if missing
+                     else self.waiting_for())
+        except RCLError:
+            nodes = []
+        self.get_logger().info(f'waiting for peers: {waiting_text(missing, nodes)}')
+
     def _check_ready(self) -> None:
         if not self.context.ok():  # shut down (SIGINT) while waiting: the counts are gone
             return
@@ -349,17 +334,53 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
                 raise
             return
         if missing:
-            self._waiting_logged += 1
-            if self._waiting_logged % 250 == 0:  # every 5 s
-                self.get_logger().info('waiting for peers: ' + ', '.join(missing))
+            self._log_waiting(missing)
             return
         if not self._ready_sent:
+            if not self.may_announce():
+                return
             self._ready_sent = True
-            self._ready_pub.publish(String(data=ready_token(self.get_name(), self.run_id)))
-        if self.peers_ready():
-            self._ready_timer.cancel()
-            self.on_ready()
-            self.tune_process()  # again: discovery and on_ready have started more threads
+            token = ready_token(self.get_name(), self.run_id)
+            self._ready_pub.publish(String(data=announcement(token, self.seat.name, self.exp)))
+        if not self.peers_ready():
+            self._log_waiting([])
+            return
+        self._ready_timer.cancel()
+        self.on_ready()
+        self.tune_process()  # again: discovery and on_ready have started more threads
+        if self.ends_by_itself() and self._states_sub is not None:
+            self._end_timer = self.create_timer(END_CHECK_S, self._end_when_plant_left,
+                                                clock=self._steady())
+
+    def _on_announcement(self, msg: String) -> None:
+        """A node's readiness and the values it runs: stop (exit 2) before step 0 if its
+        shared values differ from this node's. Announcements of another run are ignored."""
+        token, values = parse_announcement(msg.data)
+        refusal = token.startswith(REFUSAL)
+        name, _, run = token.removeprefix(REFUSAL).partition(' ')
+        if run != (str(self.run_id) if self.run_id else ''):
+            return
+        if not refusal:
+            self.heard_tokens.add(token)
+        if values is None or name == self.seat.name:
+            return
+        self.announced[name] = values
+        error = disagreement_error(self.seat.name, self.exp, {name: values})
+        if error and self.exit_code is None:
+            self.on_disagreement(error)
+
+    def on_disagreement(self, error: str) -> None:
+        """Another node runs different shared values: say so to every node (a refusal with this
+        node's values) and end with exit 2, before step 0."""
+        token = ready_token(self.get_name(), self.run_id)
+        self._ready_pub.publish(String(data=announcement(token, self.seat.name, self.exp,
+                                                         refusal=True)))
+        self.finish(2, error)
+
+    def may_announce(self) -> bool:
+        """Whether the node may announce its readiness once its endpoints have matched (the
+        recorder first opens its bag, from the other nodes' announcements)."""
+        return True
 
     def peers_ready(self) -> bool:
         """Whether the node may start (the plant also waits for the other nodes)."""
@@ -367,6 +388,52 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
 
     def on_ready(self) -> None:
         """Called once, when every endpoint has matched."""
+
+    # -- ending by itself (started by hand) --------------------------------------------------
+    def ends_by_itself(self) -> bool:
+        """Whether the node ends once the run is over: started by hand (no supervisor, which
+        stops the nodes itself) and not told ``-p graph.keep_spinning:=true``."""
+        return not self.graph.has(topology.SUPERVISOR.name) and not self.keep_spinning
+
+    @staticmethod
+    def _steady() -> Any:
+        from rclpy.clock import Clock, ClockType
+
+        return Clock(clock_type=ClockType.STEADY_TIME)
+
+    def _end_when_plant_left(self) -> None:
+        """A node downstream of the plant: end once the plant has left the graph; exit 0 if
+        every step reached this node, else 1."""
+        if self.exit_code is not None or self._states_sub.get_publisher_count() > 0:
+            return
+        keep = ' (-p graph.keep_spinning:=true keeps a node spinning)'
+        if self.states_heard >= self.n_steps:
+            self.finish(0, f'the plant has finished ({self.states_heard} steps); ending{keep}')
+        else:
+            self.finish(1, f'the plant left after {self.states_heard} of {self.n_steps} steps')
+
+    def end_after_done(self, recorder_gone: Callable[[], bool]) -> None:
+        """The plant, after ``done``: end (exit 0) once the recorder has closed its bag and
+        left (``recorder_gone``), or after :data:`LINGER_S` without a recorder; at the latest
+        after :data:`END_WAIT_S`."""
+        if not self.ends_by_itself():
+            return
+        t0 = time.monotonic()
+        has_recorder = self.graph.has(topology.RECORDER.name)
+
+        def check() -> None:
+            waited = time.monotonic() - t0
+            if self.exit_code is not None:
+                return
+            if has_recorder and recorder_gone():
+                self.finish(0, 'done; the recorder has closed the bag: ending')
+            elif not has_recorder and waited >= LINGER_S:
+                self.finish(0, 'done: ending')
+            elif waited >= END_WAIT_S:
+                self.finish(0, f'done; the recorder has not left after {END_WAIT_S:.0f} s: '
+                            'ending')
+
+        self._end_timer = self.create_timer(END_CHECK_S, check, clock=self._steady())
 
     # -- ending ---------------------------------------------------------------------------
     def close(self) -> None:
@@ -466,10 +533,10 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
         return 1
     # The project's loader first: rcl's own parser would end a bad file with a traceback.
     try:
-        from cartpend_ros.experiment import load_experiment
+        from cartpend_ros.experiment import experiment_file_values
 
         for path in experiment_files(argv):
-            load_experiment(path)
+            experiment_file_values(path)
     except InputError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2

@@ -7,13 +7,14 @@ Every message of step k carries header.stamp = t_k = k dt_ns (integer nanosecond
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Sequence
 
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
-from cartpend_ros.core.topology import Layout, Topic
+from cartpend_ros.core.topology import CART_JOINT, Layout, Topic
 
 
 def stamp_ns(stamp: Time) -> int:
@@ -48,29 +49,34 @@ class FixedJointState:
             body.extend(b'\0' * fill)
 
         body += _STAMP.pack(0, 0)
-        body += struct.pack('<I', 1) + b'\0'  # header.frame_id = ''
-        align(4)
-        # the name segments (count, then length + characters of each), compared on decode;
-        # padding between them is not (other serializers leave it uninitialized)
-        segments = [(len(body) + 4, struct.pack('<I', len(names)))]
+        # header.frame_id = '', then the name segments (count, then length + characters of
+        # each), compared on decode; padding between them is not (other serializers leave it
+        # uninitialized)
+        segments = [(len(body) + 4, struct.pack('<I', 1) + b'\0')]
         body += segments[0][1]
+        align(4)
+        segments.append((len(body) + 4, struct.pack('<I', len(names))))
+        body += segments[-1][1]
         for nm in names:
             align(4)
             raw = nm.encode() + b'\0'
             segments.append((len(body) + 4, struct.pack('<I', len(raw)) + raw))
             body += segments[-1][1]
-        self._segments = tuple(segments)
         self.offsets: list[int] = []
         self.counts = (n_position, n_velocity, n_effort)
         self.structs = []
         for count in self.counts:
             align(4)
+            # the array lengths are compared on decode as well: a message of the same size can
+            # have other lengths (name [cart_slider] and no effort: 60 bytes, as ours)
+            segments.append((len(body) + 4, struct.pack('<I', count)))
             body += struct.pack('<I', count)
             if count:  # as on the wire (Fast DDS typesupport): no padding before no data
                 align(8)
             self.offsets.append(len(body) + 4)
             self.structs.append(struct.Struct(f'<{count}d'))
             body += b'\0' * (8 * count)
+        self._segments = tuple(segments)
         self.template = _CDR_LE + bytes(body)
         self.size = len(self.template)
         self.padding = tuple(padding)  # offsets of the alignment bytes (zero here)
@@ -124,6 +130,29 @@ def decode_joint_state(layout: FixedJointState, data: bytes
     msg = deserialize_message(data, JointState)
     return (stamp_ns(msg.header.stamp), tuple(msg.position), tuple(msg.velocity),
             tuple(msg.effort))
+
+
+def decode_command(layout: FixedJointState, data: bytes, joint: str = CART_JOINT
+                   ) -> tuple[int, float]:
+    """(t_ns, force in N) of a command JointState (``/effort_cmd``, ``/effort``) of any shape.
+
+    The graph's own commands take the fixed-layout path. Any other JointState a ROS user would
+    write decodes through rclpy: the effort of the joint called ``joint`` when ``name`` lists it
+    (with an effort for it), else ``effort[0]``; NaN when there is no effort at all (the caller
+    reports a command that is not a finite force).
+    """
+    out = layout.decode(data)
+    if out is not None:
+        effort = out[3]
+        return out[0], float(effort[0]) if effort else math.nan
+    from rclpy.serialization import deserialize_message
+
+    msg = deserialize_message(data, JointState)
+    names, efforts = list(msg.name), list(msg.effort)
+    i = names.index(joint) if joint in names else 0
+    if i >= len(efforts):
+        i = 0
+    return stamp_ns(msg.header.stamp), float(efforts[i]) if efforts else math.nan
 
 
 def clock_bytes(t_ns: int) -> bytes:

@@ -12,6 +12,11 @@ publishing ``/joint_states`` k to receiving ``/effort`` k, and every late or mis
 are measured and published per step on ``/plant/status``; after ``plant.missed_limit`` misses
 in a row the safe action (zero force or hold) is applied and flagged.
 
+An outside controller (``graph.external``): the plant publishes ``/reference`` k, from its own
+copy of the reference model, just before ``/joint_states`` k. In realtime a command on
+``/effort`` from an outside node may carry any stamp: one that names no earlier step answers
+the latest state.
+
 Only readiness and recorder progress of its own run (``graph.run_id``) count: a
 ``/recorder/progress`` of another run (``[recorded, run]``) never releases a held plant.
 """
@@ -24,18 +29,18 @@ from collections.abc import Sequence
 
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from std_msgs.msg import Int64MultiArray, String
+from std_msgs.msg import Int64MultiArray
 
 from cartpend_ros.core import topology
 from cartpend_ros.core.runtime import PlantSim
 from cartpend_ros.nodes.common import (
     RECORDER_SILENT_MIN_S,
-    CpuLatencyRequest,
     GraphNode,
     ready_token,
     run_node,
 )
-from cartpend_ros.nodes.messages import clock_bytes, codec, decode_joint_state
+from cartpend_ros.nodes.messages import clock_bytes, codec, decode_command
+from cartpend_ros.nodes.realtime import CpuLatencyRequest
 
 PROGRESS_EVERY = 1000  # steps between progress reports on /plant/status (lockstep)
 HEARTBEAT_S = 1.0  # lockstep: wall s after which a step that advanced gets a status anyway
@@ -67,9 +72,15 @@ class PlantNode(GraphNode):
         self.clock_pub = self.publisher(topology.CLOCK_TOPIC)
         self.status_pub = self.publisher(topology.PLANT_STATUS)
         self.effort_sub = self.subscription(topology.EFFORT, self.on_effort)
+        # an outside controller's seat: the plant publishes /reference k (its own copy of the
+        # reference model, the same bits as the controller's) before /joint_states k
+        self.ref_layout = codec(topology.REFERENCE)
+        self.ref_pub = (self.publisher(topology.REFERENCE)
+                        if topology.REFERENCE in self.graph.stands_in(self.seat.name) else None)
+        # realtime, /effort straight from an outside node: its stamps may be anything
+        self.stamp_free = self.realtime and any(
+            p in self.graph.external for p in self.graph.publishers(self.effort_sub.topic_name))
         self.peers = {ready_token(p, self.run_id) for p in self.graph.peers()}
-        self.heard: set[str] = set()
-        self.ready_sub = self.subscription(topology.READY, self.on_peer_ready, raw=False)
         self.steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.started = False
         self.cpu_latency: CpuLatencyRequest | None = None
@@ -97,11 +108,19 @@ class PlantNode(GraphNode):
         self.start_readiness()
 
     # -- start ------------------------------------------------------------------------------
-    def on_peer_ready(self, msg: String) -> None:
-        self.heard.add(msg.data)
-
     def peers_ready(self) -> bool:
-        return self.peers <= self.heard
+        return self.peers <= self.heard_tokens and self.exit_code is None
+
+    def on_disagreement(self, error: str) -> None:
+        self.publish_status(error=True)
+        super().on_disagreement(error)
+
+    def recorder_gone(self) -> bool:
+        """Whether the recorder has left the graph (it closes its bag first)."""
+        return bool(self.progress_sub.get_publisher_count() == 0)
+
+    def waiting_for(self) -> list[str]:
+        return sorted(p.split(' ')[0] for p in self.peers - self.heard_tokens)
 
     def on_ready(self) -> None:
         self.started = True
@@ -109,6 +128,7 @@ class PlantNode(GraphNode):
         self.get_logger().info(f'graph ready; {self.exp.mode} run of {self.n_steps} steps')
         if self.n_steps == 0:
             self.publish_status(done=True)
+            self.end_after_done(self.recorder_gone)
             return
         self.publish_step()
         if self.realtime:
@@ -129,6 +149,11 @@ class PlantNode(GraphNode):
         t_ns = self.k * self.dt_ns
         xs = x.tolist()
         js = self.js_layout.encode(t_ns, xs[0:2], xs[2:4], (self.applied, 0.0))
+        if self.ref_pub is not None:
+            ref = self.sim.ref
+            r = ref.r.tolist()
+            self.ref_pub.publish(self.ref_layout.encode(t_ns, r[0:2], r[2:4],
+                                                        (ref.input(t_ns / 1e9), 0.0)))
         self.pub_time = time.monotonic()
         self.last_publish = self.pub_time
         self.js_pub.publish(js)
@@ -148,25 +173,26 @@ class PlantNode(GraphNode):
         self.k = k + 1
 
     def on_effort(self, data: bytes) -> None:
-        t_ns, _, _, effort = decode_joint_state(self.effort_layout, data)
+        t_ns, tau = decode_command(self.effort_layout, data)
         if not self.started or self.exit_code is not None:
             return
-        if len(effort) < 1 or not math.isfinite(effort[0]):
+        if not math.isfinite(tau):
             self.publish_status(error=True)
             self.finish(1, f'{self.effort_sub.topic_name} of t = {t_ns / 1e9:.9g} s is not a '
                         'finite force')
             return
         if self.realtime:
-            self.on_effort_realtime(t_ns, float(effort[0]))
+            self.on_effort_realtime(t_ns, tau)
             return
         if t_ns != self.k * self.dt_ns or self.k >= self.n_steps:
             self.stray += 1
             self.get_logger().warning(f'ignored {self.effort_sub.topic_name} stamped {t_ns} ns '
                                      f'at step {self.k}')
             return
-        self.integrate(float(effort[0]))
+        self.integrate(tau)
         if self.k >= self.n_steps:
             self.publish_status(done=True)
+            self.end_after_done(self.recorder_gone)
             wall = time.monotonic() - self.t_first
             self.get_logger().info(f'done: {self.n_steps} steps in {wall:.3f} s '
                                    f'({self.n_steps / wall:.0f} steps/s)')
@@ -216,6 +242,8 @@ class PlantNode(GraphNode):
     # -- realtime -------------------------------------------------------------------------
     def on_effort_realtime(self, t_ns: int, tau: float) -> None:
         k_msg = t_ns // self.dt_ns
+        if self.stamp_free and not (0 < k_msg < self.k and t_ns % self.dt_ns == 0):
+            k_msg = self.k  # stamp 0, a wall-clock stamp, ...: the answer to the latest state
         if k_msg == self.k and self.pending is None:
             self.pending = tau
             self.latency = time.monotonic() - self.pub_time
@@ -252,6 +280,7 @@ class PlantNode(GraphNode):
             self.timer.cancel()
             self.publish_status(step=k, latency=latency)
             self.publish_status(done=True)
+            self.end_after_done(self.recorder_gone)
             self.get_logger().info(f'done: {self.n_steps} steps, {self.late} late, '
                                    f'{self.missing} missing')
             return

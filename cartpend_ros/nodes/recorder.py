@@ -91,7 +91,7 @@ class RecorderNode(GraphNode):
         recorded = self.graph.recorded()
         self.recorded_topics = recorded
         self.topics = [t.name for t in recorded]
-        self.per_step = [t.name for t in self.graph.per_step()]
+        self.per_step = [t.name for t in self.graph.per_step(self.exp.mode == 'realtime')]
         self.conns: dict[str, Any] = {}
         self.counts = dict.fromkeys(self.topics, 0)
         self.status_layout = codec(topology.PLANT_STATUS)
