@@ -7,7 +7,7 @@
     cartpend compare RUN_DIR RUN_DIR ... [--out DIR]
     cartpend design CONFIG [--decay RATE] [--json] [--set ...] [--l-pinv]
     cartpend sweep CONFIG --vary NAME=SPEC ... [--samples N] [--seed S] [--scheduler URL]
-                   [--out DIR]
+                   [--group-by NAME ...] [--attack-free] [--out DIR]
 
 Each subcommand is a typed ``cmd_<name>(args) -> int``; heavy imports (cvxpy, matplotlib,
 rclpy, numba) happen inside the command that needs them, so ``cartpend --help`` is instant.
@@ -269,6 +269,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--no-lambda', action='store_true',
                    help='skip lambda_min(M) (about 2x faster; lambda_min_M_* and '
                         'theorem1_fraction become NaN)')
+    p.add_argument('--group-by', metavar='NAME', action='append', default=None,
+                   help='a grid axis (a --vary NAME with a list or range; repeatable) whose '
+                        'values define the groups of statistics.csv and summary.md: mean and '
+                        '95 %% confidence interval per group (default: the grid cells when '
+                        'there are random points, else one group)')
+    p.add_argument('--attack-free', action='store_true',
+                   help='also run every sample with fdi_attacker.attack.type=none and add '
+                        '<metric>_vs_attack_free, the ratio to that run, for the error, '
+                        'energy and chattering metrics (twice the simulation)')
     _add_duration(p)
     _add_set(p)
     _add_out(p, 'runs/<UTC time>-sweep/')

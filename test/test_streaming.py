@@ -76,6 +76,7 @@ def _cases() -> list[tuple[str, Experiment]]:
     out += [('nonlinear', plant(SHORT, model='nonlinear', substeps=2)),
             ('at-rest', SHORT.replace(e0=(0.0, 0.0, 0.0, 0.0))),
             ('long', PAPER.replace(duration=12.0)),  # settled window at 10 s, not T/2
+            ('odd-length', SHORT.replace(duration=1.503)),  # the last fifth: rows 1202 ...
             ('designed', load_experiment(ROOT / 'config' / 'designed.yaml',
                                          {'duration': 6.0}))]  # settles within the run
     return out
@@ -130,6 +131,11 @@ def test_the_cases_exercise_the_metrics(batch: list[Any]) -> None:
     assert any(0.0 < m['e_x_settling_time'] < m['duration'] for m in ms)
     assert any(m['e_theta_settling_time'] == 0.0 for m in ms)
     assert any(math.isnan(m['e_x_settling_time']) for m in ms)
+    assert any(0.0 < m['e_x_tube_time'] < m['duration'] for m in ms)
+    assert any(m['e_theta_tube_time'] == 0.0 for m in ms)
+    assert any(math.isnan(m['e_x_tube_time']) for m in ms)
+    # the ultimate bound is not the settled max: the window differs
+    assert any(m['e_x_ultimate_bound'] < m['e_x_max_settled'] for m in ms)
 
 
 def test_no_table_gives_the_same_sums(batch: list[Any]) -> None:

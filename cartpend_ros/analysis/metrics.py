@@ -34,9 +34,14 @@ from cartpend_ros.core.metric_rules import (
     THEOREM1_BOUND as THEOREM1_BOUND,
 )
 from cartpend_ros.core.metric_rules import (
+    TUBE_RADIUS_THETA,
+    TUBE_RADIUS_X,
+    settled_rows,
+    ultimate_start,
+)
+from cartpend_ros.core.metric_rules import (
     default_settle_time as default_settle_time,
 )
-from cartpend_ros.core.metric_rules import settled_rows
 
 if TYPE_CHECKING:
     from cartpend_ros.core.params import Experiment
@@ -49,6 +54,9 @@ ERROR_NAMES: tuple[str, ...] = tuple(f'e_{s}' for s in STATE_COLUMNS)
 """Names of the tracking errors e_1 ... e_4: e_x, e_theta, e_x_dot, e_theta_dot."""
 
 _ERROR_UNITS = {'e_x': 'm', 'e_theta': 'rad', 'e_x_dot': 'm/s', 'e_theta_dot': 'rad/s'}
+
+TUBE_RADII: dict[str, float] = {'e_x': TUBE_RADIUS_X, 'e_theta': TUBE_RADIUS_THETA}
+"""Radius of the tube of e_x (m) and e_theta (rad) for ``*_tube_time``."""
 
 
 
@@ -70,6 +78,10 @@ def _metric_docs() -> dict[str, tuple[str, str]]:
         docs[f'{e}_max_settled'] = (u, f'max |{e}| after settle_time')
     for e in ERROR_NAMES[:2]:
         docs[f'{e}_settling_time'] = ('s', f'time after which |{e}| stays in its settling band')
+    for e in ERROR_NAMES[:2]:
+        u = _ERROR_UNITS[e]
+        docs[f'{e}_ultimate_bound'] = (u, f'max |{e}| over the last 20 % of the rows')
+        docs[f'{e}_tube_time'] = ('s', f'time after which |{e}| stays <= {TUBE_RADII[e]} {u}')
     docs.update({
         'effort_energy': ('N^2*s', 'integral of the applied force squared'),
         'effort_cmd_energy': ('N^2*s', 'integral of the commanded force squared'),
@@ -156,6 +168,21 @@ def settling_time(t: F64, e: F64, *, fraction: float = SETTLE_FRACTION,
     a = np.abs(e)
     band = max(fraction * float(a.max()), floor)
     out = np.flatnonzero(a > band)
+    if out.size == 0:
+        return 0.0
+    k = int(out[-1])
+    if k + 1 >= t.size:
+        return NAN
+    return float(t[k + 1] - t[0])
+
+
+def tube_time(t: F64, e: F64, radius: float) -> float:
+    """Time to enter and stay in the tube |e| <= ``radius``: with k* the last row where
+    |e_k| > radius, t_{k*+1} - t_0 (0 if |e| never leaves the tube, NaN if it is outside at
+    the last row or ``e`` holds a non-finite value). :func:`settling_time` with a fixed band."""
+    if e.size == 0 or not np.all(np.isfinite(e)):
+        return NAN
+    out = np.flatnonzero(np.abs(e) > radius)
     if out.size == 0:
         return 0.0
     k = int(out[-1])
@@ -293,6 +320,10 @@ def compute_metrics(columns: Mapping[str, np.ndarray], exp: Experiment, *,
         m[f'{name}_max_settled'] = _max_abs(es)
     for j, name in enumerate(ERROR_NAMES[:2]):
         m[f'{name}_settling_time'] = settling_time(t, E[:, j])
+    tail = ultimate_start(n)
+    for j, name in enumerate(ERROR_NAMES[:2]):
+        m[f'{name}_ultimate_bound'] = _max_abs(E[tail:, j])
+        m[f'{name}_tube_time'] = tube_time(t, E[:, j], TUBE_RADII[name])
 
     tau, tau_cmd, sigma = col['effort'], col['effort_cmd'], col['attack']
     m['effort_energy'] = float(np.sum(tau * tau) * dt)

@@ -15,6 +15,21 @@ SETTLE_FLOOR = 1e-3
 THEOREM1_BOUND = 0.25
 """Theorem 1 asks for eta lambda_min(M) > 1/4."""
 
+TUBE_RADIUS_X = 0.05
+"""Radius of the tube of e_x, m: the tube time is when |e_x| enters it to stay until the end."""
+
+TUBE_RADIUS_THETA = 0.05
+"""Radius of the tube of e_theta, rad (about 2.9 degrees)."""
+
+ULTIMATE_TAIL = 0.2
+"""The ultimate bound is max |e| over the last fifth of the rows (:func:`ultimate_start`)."""
+
+
+def ultimate_start(n_steps: int) -> int:
+    """First row of the ultimate-bound window: floor(4 n / 5), so the window is the last
+    ceil(n / 5) rows (at least one row when n >= 1). Integer arithmetic, no rounding."""
+    return (4 * n_steps) // 5
+
 
 def default_settle_time(duration: float) -> float:
     """Default start of the settled window: min(10 s, half the run), s."""

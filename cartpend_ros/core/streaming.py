@@ -23,6 +23,8 @@ rows                          quantity (row k of the run table: e_k, tau_k ...)
 ``A_N_SAT``                   rows with the actuator in saturation
 ``A_N_BAD``                   rows with a non-finite value among those above
 ``A_PEAK/A_BAND/A_LAST + j``  settling time of e_x, e_theta (below)
+``A_MAX_EU + j``              max |e_j| over the last fifth of the rows (ultimate bound, j < 2)
+``A_TUBE_LAST + j``           the last row with |e_j| outside its tube (tube time, j < 2)
 ``A_FINAL_DR``, ``A_FINAL_W``  delta_r_hat and W_hat at the last row
 ============================  ==================================================================
 
@@ -44,6 +46,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from cartpend_ros.core.metric_rules import TUBE_RADIUS_THETA, TUBE_RADIUS_X
+
 F64 = NDArray[np.float64]
 
 # Summed quantities (Kahan sums): offsets from A_SUM (values) and A_COMP (compensations).
@@ -63,7 +67,9 @@ A_PEAK = A_FINAL_DR + 1  # 2 rows each: e_x, e_theta
 A_BAND = A_PEAK + 2
 A_LAST = A_BAND + 2
 A_N_SAT = A_LAST + 2
-A_FINAL_W = A_N_SAT + 1  # n rows
+A_MAX_EU = A_N_SAT + 1  # 2 rows: e_x, e_theta
+A_TUBE_LAST = A_MAX_EU + 2  # 2 rows: e_x, e_theta
+A_FINAL_W = A_TUBE_LAST + 2  # n rows
 
 
 @njit(cache=True)
@@ -83,6 +89,7 @@ def init_acc(ACC: F64, floor: float) -> None:
         for j in range(2):
             ACC[A_BAND + j, b] = floor
             ACC[A_LAST + j, b] = -1.0
+            ACC[A_TUBE_LAST + j, b] = -1.0
 
 
 @njit(cache=True, inline='always')
@@ -183,6 +190,7 @@ def accumulate_lanes(k: int, n_steps: int, k_settle: int, E: F64, TAU: F64, CMD:
     """
     nb = ACC.shape[1]
     settled = k >= k_settle
+    tail = k >= (4 * n_steps) // 5  # metric_rules.ultimate_start: the ultimate bound's rows
     m = max(n, 1)
     D2, PW, R, BAD = 0, m, 2 * m, 2 * m + 8
     WERR, DSIG = BAD + 1, BAD + 2
@@ -215,6 +223,14 @@ def accumulate_lanes(k: int, n_steps: int, k_settle: int, E: F64, TAU: F64, CMD:
                     ACC[A_BAND + j, b] = max(fraction * a, ACC[A_BAND + j, b])
                 if a > ACC[A_BAND + j, b]:
                     ACC[A_LAST + j, b] = k
+            radius = TUBE_RADIUS_X if j == 0 else TUBE_RADIUS_THETA
+            for b in range(nb):
+                a = abs(E[j, b])
+                if a > radius:
+                    ACC[A_TUBE_LAST + j, b] = k
+                if tail:
+                    mx = ACC[A_MAX_EU + j, b]
+                    ACC[A_MAX_EU + j, b] = a if a > mx else mx
     for b in range(nb):
         tau = TAU[b]
         cmd = CMD[b]

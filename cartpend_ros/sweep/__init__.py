@@ -2,7 +2,7 @@
 
     cartpend sweep CONFIG --vary NAME=SPEC [--vary ...] [--samples N] [--seed S]
                    [--scheduler tcp://HOST:PORT] [--keep-tables] [--graph K] [--duration S]
-                   [--set NAME=VALUE ...] [--out DIR]
+                   [--set NAME=VALUE ...] [--group-by NAME ...] [--attack-free] [--out DIR]
 
 One module per concept (docs/sweep.md is the user's guide):
 
@@ -15,14 +15,17 @@ One module per concept (docs/sweep.md is the user's guide):
                  :func:`run_chunk`, :func:`run_samples`, :class:`SampleResult`
 ``replay``       ``--graph K``: samples through the real ROS 2 graph, the bag against the
                  offline run: :func:`graph_check`, :func:`compare_columns`
-``output``       samples.csv, sweep.json, summary.md (:func:`write_outputs`); the figures are
-                 :mod:`cartpend_ros.analysis.sweep_plots`
+``stats``        mean and 95 % confidence interval of every metric per group, and the ratios
+                 to the attack-free run of the same sample: :func:`t_interval`,
+                 :func:`statistics`, :func:`attack_free`
+``output``       samples.csv, statistics.csv, sweep.json, summary.md (:func:`write_outputs`);
+                 the figures are :mod:`cartpend_ros.analysis.sweep_plots`
 ``command``      :func:`run_sweep`, the command
 ===============  ===============================================================================
 
 Outputs (``--out``; default ``runs/<UTC time>-sweep/``, never overwritten): ``samples.csv``,
-``sweep.json``, ``summary.md``, ``figures/*.png``, ``tables/sample_<i>.csv`` with
-``--keep-tables`` and ``graph/sample_<i>/`` with ``--graph K``.
+``statistics.csv``, ``sweep.json``, ``summary.md``, ``figures/*.png``,
+``tables/sample_<i>.csv`` with ``--keep-tables`` and ``graph/sample_<i>/`` with ``--graph K``.
 
 Exit codes: 0 done (samples that diverged are rows with ``failed = 1``, not an error); 1 a
 graph replay failed or did not match; 2 bad input.
@@ -51,6 +54,7 @@ from cartpend_ros.sweep.replay import (
     graph_indices,
 )
 from cartpend_ros.sweep.spec import Axis, AxisKind, format_value, parse_spec, parse_vary
+from cartpend_ros.sweep.stats import Interval, attack_free, statistics, t_interval
 
 __all__ = [
     'CHUNK_BYTES',
@@ -62,7 +66,9 @@ __all__ = [
     'AxisKind',
     'Design',
     'GraphCheck',
+    'Interval',
     'SampleResult',
+    'attack_free',
     'build_design',
     'check_scheduler',
     'chunk_size',
@@ -79,7 +85,9 @@ __all__ = [
     'run_samples',
     'run_sweep',
     'samples_csv',
+    'statistics',
     'summary_md',
+    't_interval',
     'validate',
     'write_outputs',
 ]

@@ -2,7 +2,9 @@
 
 Order of work: the design, every sample validated (a bad one is exit 2 with nothing written),
 the Dask scheduler reached (exit 2 before any simulation), the run directory created, the
-samples run, the ``--graph`` replays, the outputs written. Exit codes: 0 done (samples that
+samples run (with ``--attack-free``, each also without the attack: the ratios of
+:mod:`cartpend_ros.sweep.stats`), the ``--graph`` replays, the outputs written (with the mean
+and 95 % interval of every metric per group, ``--group-by``). Exit codes: 0 done (samples that
 diverged are rows with ``failed = 1``, not an error); 1 a graph replay failed or did not match
 (after everything is written); 2 bad input.
 """
@@ -30,9 +32,11 @@ def run_sweep(args: Any) -> int:
 
     Reads ``args.config``, ``vary``, ``samples``, ``seed``, ``scheduler``, ``keep_tables``,
     ``graph``, ``duration``, ``set`` (or ``overrides``), ``out`` and, when present, ``only``
-    (sample indices to run alone), ``no_lambda``, ``no_figures`` and ``quiet``.
+    (sample indices to run alone), ``no_lambda``, ``no_figures``, ``quiet``, ``group_by``
+    (names of grid axes) and ``attack_free``.
     """
     from cartpend_ros.experiment import parse_override
+    from cartpend_ros.sweep.stats import group_axes
 
     overrides = getattr(args, 'overrides', None)
     if overrides is None:
@@ -41,6 +45,7 @@ def run_sweep(args: Any) -> int:
         check_scheduler(args.scheduler)
     design = build_design(args.config, list(args.vary), samples=args.samples, seed=args.seed,
                           sets=overrides, duration=args.duration)
+    group_axes(design, getattr(args, 'group_by', None) or None)  # a bad name: exit 2 now
     only = _only(args, design.size)
     indices = list(range(design.size)) if only is None else only
     k = int(getattr(args, 'graph', 0) or 0)
@@ -111,6 +116,9 @@ def _sweep_into(args: Any, design: Design, indices: list[int], exps: list[Experi
                                  with_lambda=not getattr(args, 'no_lambda', False),
                                  progress=not quiet, on_result=on_result)
     sim_s = sum(e.n_steps() * e.dt for e in exps)
+    if getattr(args, 'attack_free', False):
+        sim_s += _attack_free_ratios(results, indices, exps, client, args, quiet, facts)
+    group_by = getattr(args, 'group_by', None) or None
     facts.update({'validate_s': t_validate, 'simulated_s': sim_s,
                   'sim_s_per_wall_s': sim_s / facts['wall_s'] if facts['wall_s'] > 0 else None,
                   'peak_rss_mb': _peak_rss_mb(), 'only': only, 'keep_tables': keep})
@@ -122,7 +130,8 @@ def _sweep_into(args: Any, design: Design, indices: list[int], exps: list[Experi
         try:
             checks.append(graph_check(i, exps[j], outdir / 'graph' / f'sample_{i:06d}'))
         except BaseException as exc:
-            write_outputs(outdir, design, results, facts, checks, argv=sys.argv)
+            write_outputs(outdir, design, results, facts, checks, argv=sys.argv,
+                          group_by=group_by)
             from cartpend_ros.graph import Interrupted
 
             if isinstance(exc, Interrupted):  # the supervisor's SIGINT/SIGTERM
@@ -134,7 +143,7 @@ def _sweep_into(args: Any, design: Design, indices: list[int], exps: list[Experi
                   f'{c.max_abs_diff:.3g}{", " + c.worst_column if c.worst_column else ""}): '
                   f'{c.message.splitlines()[0] if c.message else ""}', file=sys.stderr)
     write_outputs(outdir, design, results, facts, checks, argv=sys.argv,
-                  figures=not getattr(args, 'no_figures', False))
+                  figures=not getattr(args, 'no_figures', False), group_by=group_by)
     n_failed = sum(r.failed for r in results)
     if not quiet:
         rate = facts['sim_s_per_wall_s'] or math.nan
@@ -145,6 +154,27 @@ def _sweep_into(args: Any, design: Design, indices: list[int], exps: list[Experi
         msg = f'the ROS 2 graph replay of sample(s) {bad} did not match (see {outdir}/summary.md)'
         raise GraphError(msg)
     return 0
+
+
+def _attack_free_ratios(results: list[SampleResult], indices: list[int],
+                        exps: list[Experiment], client: Any, args: Any, quiet: bool,
+                        facts: dict[str, Any]) -> float:
+    """Run every sample again with the attack off and add the ratios to its metrics; returns
+    the simulated seconds of those runs."""
+    from cartpend_ros.sweep.output import RATIO_SUFFIX
+    from cartpend_ros.sweep.stats import attack_free, with_ratios
+
+    if not quiet:
+        print('sweep: the same samples without the attack (--attack-free)', file=sys.stderr)
+    twins = [attack_free(e) for e in exps]
+    free, free_facts = run_samples(list(zip(indices, twins, strict=True)), scheduler=client,
+                                   with_lambda=not getattr(args, 'no_lambda', False),
+                                   progress=not quiet)
+    with_ratios(results, free, RATIO_SUFFIX)
+    facts['attack_free'] = {'wall_s': free_facts['wall_s'],
+                            'failed': sum(f.failed for f in free)}
+    facts['wall_s'] += free_facts['wall_s']
+    return float(sum(e.n_steps() * e.dt for e in twins))
 
 
 def _peak_rss_mb() -> float:

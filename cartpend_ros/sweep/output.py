@@ -4,7 +4,9 @@
 metric of docs/metrics.md, values written with :func:`format_value` (floats with ``repr``, so
 they read back to the same doubles). ``sweep.json`` holds the design, the run facts, the
 failures, the graph checks, the figures, the versions and the command line; ``summary.md`` the
-same for a reader, with min / median / max of the main metrics.
+same for a reader, with min / median / max of the main metrics and their mean and 95 %
+confidence interval per group; ``statistics.csv`` the mean and interval of every metric, per
+group (:mod:`cartpend_ros.sweep.stats`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,10 @@ from cartpend_ros.sweep.backends import SampleResult
 from cartpend_ros.sweep.design import Design
 from cartpend_ros.sweep.replay import GRAPH_TOLERANCE, GraphCheck
 from cartpend_ros.sweep.spec import Axis, format_value
+
+RATIO_SUFFIX = '_vs_attack_free'
+"""Suffix of a metric divided by the same metric of the sample's attack-free twin
+(``--attack-free``, :func:`cartpend_ros.sweep.command.run_sweep`)."""
 
 
 def metric_names(results: Sequence[SampleResult]) -> list[str]:
@@ -77,7 +83,8 @@ def _axis_values(a: Axis) -> str:
 
 
 def summary_md(design: Design, results: Sequence[SampleResult], facts: Mapping[str, Any],
-               figures: Sequence[Path], checks: Sequence[GraphCheck], outdir: Path) -> str:
+               figures: Sequence[Path], checks: Sequence[GraphCheck], outdir: Path, *,
+               group_by: Sequence[str] | None = None) -> str:
     """The text of summary.md."""
     from cartpend_ros.analysis.report import fmt
     from cartpend_ros.analysis.sweep_plots import (
@@ -121,6 +128,7 @@ def summary_md(design: Design, results: Sequence[SampleResult], facts: Mapping[s
             lines.append(f'| `{m}` | {metric_unit(m)} | {fmt(float(np.min(v[ok])))} | '
                          f'{fmt(float(np.median(v[ok])))} | {fmt(float(np.max(v[ok])))} | '
                          f'{best} |')
+    lines += _statistics_md(design, results, metrics, group_by)
     if figures:
         lines += ['', '## Figures', '']
         for f in figures:
@@ -142,27 +150,58 @@ def summary_md(design: Design, results: Sequence[SampleResult], facts: Mapping[s
     return '\n'.join(lines) + '\n'
 
 
+def _statistics_md(design: Design, results: Sequence[SampleResult], metrics: Sequence[str],
+                   group_by: Sequence[str] | None) -> list[str]:
+    """summary.md's table of means and 95 % intervals of ``metrics`` (and of every ratio to
+    the attack-free run), per group."""
+    from cartpend_ros.analysis.report import fmt
+    from cartpend_ros.sweep.stats import LEVEL, group_axes, group_label, statistics
+
+    shown = [*metrics, *(m for m in metric_names(results) if m.endswith(RATIO_SUFFIX))]
+    rows = [r for r in statistics(design, results, shown, group_by) if r[2].n > 0]
+    if not rows:
+        return []
+    axes = group_axes(design, group_by)
+    by = ', '.join(f'`{a.name}`' for a in axes) or 'none (one group)'
+    lines = ['', f'## Mean and {LEVEL:.0%} confidence interval', '',
+             f'Groups by {by}; n finite values of the samples that did not fail; Student t '
+             'interval of the mean (statistics.csv has every metric).', '',
+             '| group | metric | n | mean | 95 % CI |', '|---|---|---|---|---|']
+    for values, m, iv in rows:
+        ci = f'[{fmt(iv.low)}, {fmt(iv.high)}]' if iv.n > 1 else '—'
+        lines.append(f'| {group_label(values)} | `{m}` | {iv.n} | {fmt(iv.mean)} | {ci} |')
+    return lines
+
+
 def write_outputs(outdir: Path, design: Design, results: Sequence[SampleResult],
                   facts: Mapping[str, Any], checks: Sequence[GraphCheck] = (), *,
-                  argv: Sequence[str] | None = None, figures: bool = True) -> dict[str, Any]:
-    """Write samples.csv, figures/, summary.md and sweep.json into ``outdir``; returns the
-    sweep.json document."""
+                  argv: Sequence[str] | None = None, figures: bool = True,
+                  group_by: Sequence[str] | None = None) -> dict[str, Any]:
+    """Write samples.csv, statistics.csv, figures/, summary.md and sweep.json into ``outdir``
+    (``group_by``: the group axes of the statistics, :mod:`cartpend_ros.sweep.stats`);
+    returns the sweep.json document."""
     from cartpend_ros.analysis.sweep_plots import write_figures
+    from cartpend_ros.sweep.stats import LEVEL, group_axes, statistics, statistics_csv
 
     t0 = time.perf_counter()
     with (outdir / 'samples.csv').open('w', encoding='utf-8', newline='') as f:
         _write_samples(f, design, results)
+    axes = group_axes(design, group_by)
+    stats = statistics(design, results, metric_names(results), group_by)
+    (outdir / 'statistics.csv').write_text(statistics_csv(stats, axes), encoding='utf-8')
     t1 = time.perf_counter()
     figs = write_figures(design, results, outdir / 'figures') if figures else []
     t2 = time.perf_counter()
-    (outdir / 'summary.md').write_text(summary_md(design, results, facts, figs, checks, outdir),
-                                       encoding='utf-8')
+    (outdir / 'summary.md').write_text(summary_md(design, results, facts, figs, checks, outdir,
+                                                  group_by=group_by), encoding='utf-8')
     doc: dict[str, Any] = {
         'design': design.to_json(),
         'only': facts.get('only'),
         'run': {**{k: v for k, v in facts.items() if k != 'only'},
                 'samples_csv_s': t1 - t0, 'figures_s': t2 - t1},
         'failed': [{'index': r.index, 'message': r.message} for r in results if r.failed],
+        'statistics': {'file': 'statistics.csv', 'level': LEVEL,
+                       'group_by': [a.name for a in axes]},
         'graph_checks': [c.to_json() for c in checks],
         'figures': [f.relative_to(outdir).as_posix() for f in figs],
         'versions': _versions(),

@@ -29,12 +29,14 @@ from cartpend_ros.core.streaming import (
     A_LAST,
     A_MAX_E,
     A_MAX_ES,
+    A_MAX_EU,
     A_MAX_TAU,
     A_N_ACTIVE,
     A_N_BAD,
     A_N_SAT,
     A_N_THM,
     A_SUM,
+    A_TUBE_LAST,
     N_SUMS,
     SUM_CHAT,
     SUM_CHAT_CMD,
@@ -66,6 +68,12 @@ _REALTIME_KEYS = ('latency_p50', 'latency_p90', 'latency_p99', 'latency_max', 'l
 
 def _rms(total: float, count: int) -> float:
     return math.sqrt(total / count) if count else NAN
+
+
+def _time_inside(last: int, n: int, dt_ns: int) -> float:
+    """t_(last+1) - t_0 for the last row ``last`` outside a band (-1: none, 0 s; the last row of
+    the run: NaN), as :func:`~cartpend_ros.analysis.metrics.settling_time` of the table."""
+    return 0.0 if last < 0 else NAN if last + 1 >= n else ((last + 1) * dt_ns) / 1e9 - 0.0
 
 
 def streamed_metrics(sums: np.ndarray, exp: Experiment, n_steps: int, settle_time: float,
@@ -102,9 +110,10 @@ def streamed_metrics(sums: np.ndarray, exp: Experiment, n_steps: int, settle_tim
         m[f'{name}_iae_settled'] = float(s[SUM_EAS + j] * dt) if n_set else NAN
         m[f'{name}_max_settled'] = float(s[A_MAX_ES + j]) if n_set else NAN
     for j, name in enumerate(ERROR_NAMES[:2]):
-        last = int(s[A_LAST + j])
-        m[f'{name}_settling_time'] = (0.0 if last < 0 else NAN if last + 1 >= n
-                                      else ((last + 1) * exp.dt_ns) / 1e9 - 0.0)
+        m[f'{name}_settling_time'] = _time_inside(int(s[A_LAST + j]), n, exp.dt_ns)
+    for j, name in enumerate(ERROR_NAMES[:2]):
+        m[f'{name}_ultimate_bound'] = float(s[A_MAX_EU + j])
+        m[f'{name}_tube_time'] = _time_inside(int(s[A_TUBE_LAST + j]), n, exp.dt_ns)
     m['effort_energy'] = float(s[SUM_TAU2] * dt)
     m['effort_cmd_energy'] = float(s[SUM_CMD2] * dt)
     m['attack_energy'] = float(s[SUM_SIG2] * dt)
