@@ -81,8 +81,16 @@ def wait_running(rundir: Path, min_bytes: int = 600_000, timeout: float = 60.0) 
     plant_log = rundir / 'logs' / 'plant.log'
     wait_for(lambda: plant_log.exists() and 'graph ready' in plant_log.read_text(), timeout,
              'the plant to start stepping')
-    wait_for(lambda: bag.exists() and bag.stat().st_size >= min_bytes, timeout,
-             f'{min_bytes} B of bag')
+    try:
+        wait_for(lambda: bag.exists() and bag.stat().st_size >= min_bytes, timeout,
+                 f'{min_bytes} B of bag')
+    except pytest.fail.Exception as exc:  # say where the run was: stalled, slow or ended
+        size = bag.stat().st_size if bag.exists() else 0
+        tails = {log.name: log.read_text(errors='replace').splitlines()[-4:]
+                 for log in sorted((rundir / 'logs').glob('*.log'))}
+        alive = sorted(run_pids(rundir))
+        pytest.fail(f'{exc}: the bag has {size} B; processes alive: {alive}; last log lines: '
+                    f'{tails}')
 
 
 def signal_node(rundir: Path, name: str, sig: int) -> int:
