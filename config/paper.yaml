@@ -173,16 +173,25 @@ ismc_controller:
 fdi_attacker:
   ros__parameters:
     attack:
-      # nn: sigma = Psi(e) W + delta_f (4); bias; ramp; sine; scale; noise; replay; dos; none (forward unchanged)
-      type: nn  # nn | bias | ramp | sine | scale | noise | replay | dos | none
+      # nn: sigma = Psi(e) W + delta_f (4); bias; ramp; sine; scale; noise; replay; dos; none
+      # (forward unchanged); resonant: a sine at the nominal plant's damped natural frequency;
+      # worst_case: magnitude sign(L B S), against the switching term (the attacker knows L, C
+      # and the nominal model); stealthy: a bias approached at <= rate
+      type: nn  # nn | bias | ramp | sine | scale | noise | replay | dos | none | resonant | worst_case | stealthy
       # nn: attack weights W
       W: [-0.2, -0.5, -0.07, 0.1]  # N
       # nn: modelling error delta_f (constant)
       delta_f: 0.0  # N
-      # bias: sigma (N); ramp: slope (N/s); sine: amplitude (N); scale: factor k, tau_tilde = k tau_cmd (-); noise: std (N)
+      # bias: sigma (N); ramp: slope (N/s); sine, resonant: amplitude (N); scale: factor k,
+      # tau_tilde = k tau_cmd (-); noise: std (N); worst_case: the bound |sigma| (N); stealthy:
+      # the final bias (N)
       magnitude: 1.0  # -
       # sine: angular frequency
       frequency: 1.0  # rad/s
+      # resonant: phase of the sine
+      phase: 0.0  # rad
+      # stealthy: the largest growth of sigma
+      rate: 0.1  # N/s
       # the attack is active for start <= t_k < stop
       start: 0.0  # s
       # end of the active window; -1 = until the end of the run

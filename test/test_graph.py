@@ -171,7 +171,8 @@ def test_realtime_mode_records_latency_and_missed_steps(tmp_path: Path) -> None:
 def test_graph_with_the_hardware_and_the_controller_options_equals_simulate(
         tmp_path: Path) -> None:
     """Issue 14: sensor noise and quantization, saturation, rate limit and delay on the plant,
-    and every bounding option of the controller, through the real graph, bit for bit."""
+    every bounding option of the controller and the worst-case attack (the attacker's own copy
+    of the sliding variable), through the real graph, bit for bit."""
     exp = load_experiment(REPO / 'config' / 'designed.yaml', {
         'duration': 1.5, 'seed': 11,
         'plant.force_limit': 6.0, 'plant.rate_limit': 3000.0, 'plant.delay_steps': 4,
@@ -180,7 +181,7 @@ def test_graph_with_the_hardware_and_the_controller_options_equals_simulate(
         'ismc_controller.force_limit': 6.0, 'ismc_controller.w_bound': 0.3,
         'ismc_controller.w_leakage': 0.1, 'ismc_controller.switching': 'adaptive',
         'ismc_controller.delta_r_max': 0.5, 'ismc_controller.r': 20.0,
-        'fdi_attacker.attack.type': 'bias', 'fdi_attacker.attack.magnitude': 4.0,
+        'fdi_attacker.attack.type': 'worst_case', 'fdi_attacker.attack.magnitude': 4.0,
         'fdi_attacker.attack.start': 0.5}, name='hardware')
     graph = _graph_table(exp, tmp_path / 'hw')
     offline = simulate(exp).columns

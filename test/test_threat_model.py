@@ -190,3 +190,56 @@ def test_saturation_share_is_a_metric_of_the_table_and_of_the_stream() -> None:
     stream = streamed_metrics(res.sums, exp, res.n_steps, 1.0, k_settle, with_lambda=True)
     assert stream is not None
     assert stream['saturation_share'] == table['saturation_share']
+
+
+# --------------------------------------------------------------------------------------------
+# Attacks that hurt or hide (item 3; the sensor channel and covert are not there yet)
+
+def test_resonant_attack_is_at_the_models_natural_frequency() -> None:
+    from cartpend_ros.core.attacks import Q_FREQ, natural_frequency, pack_attack
+    from cartpend_ros.experiment import load_experiment
+
+    exp = load_experiment(CONFIG / 'paper.yaml', {'fdi_attacker.attack.type': 'resonant'})
+    A, _ = error_system(exp.robot)
+    poles = np.linalg.eigvals(A)
+    want = float(np.max(poles.imag))
+    assert natural_frequency(A) == want
+    assert pack_attack(exp).ap[Q_FREQ] == want
+    assert want == pytest.approx(5.368, abs=1e-3)  # the paper's robot
+    heavy = RobotParams(M_p=8.0)  # the frequency follows the model, not a constant
+    assert natural_frequency(error_system(heavy)[0]) != pytest.approx(want, abs=1e-3)
+    cols = sim('paper', {'fdi_attacker.attack.type': 'resonant',
+                         'fdi_attacker.attack.magnitude': 2.0, 'fdi_attacker.attack.phase': 0.3,
+                         'fdi_attacker.attack.start': 0.5})
+    t, sigma = cols['t'], cols['attack']
+    on = t >= 0.5 - 1e-12
+    assert np.all(sigma[~on] == 0.0)
+    np.testing.assert_allclose(sigma[on], 2.0 * np.sin(want * (t[on] - 0.5) + 0.3), atol=1e-12)
+
+
+def test_worst_case_attack_is_bounded_and_works_against_the_sliding_variable() -> None:
+    bound = 3.0
+    cols = sim('designed', {'fdi_attacker.attack.type': 'worst_case',
+                            'fdi_attacker.attack.magnitude': bound,
+                            'fdi_attacker.attack.start': 0.2}, 3.0)
+    sigma, S = cols['attack'], cols['sliding_surface']
+    assert np.all(np.abs(sigma) <= bound)
+    on = cols['attack_active'] == 1.0
+    # designed L = B^+: L B = 1, so sign(z) = sign(S); the attacker's S is the controller's
+    np.testing.assert_array_equal(sigma[on], bound * np.sign(S[on]))
+    assert np.all(sigma[~on] == 0.0)
+    # it hurts: the switching term c_2 = 1.7 < bound cannot hold the sliding variable
+    calm = sim('designed', {'fdi_attacker.attack.type': 'none'}, 3.0)
+    assert np.max(np.abs(S[on])) > 10 * np.max(np.abs(calm['sliding_surface'][on]))
+
+
+def test_stealthy_attack_grows_no_faster_than_its_rate() -> None:
+    rate, dt = 0.8, 0.001
+    cols = sim('paper', {'fdi_attacker.attack.type': 'stealthy',
+                         'fdi_attacker.attack.magnitude': -1.2, 'fdi_attacker.attack.rate': rate,
+                         'fdi_attacker.attack.start': 0.1})
+    sigma = cols['attack']
+    steps = np.abs(np.diff(np.concatenate([[0.0], sigma])))
+    assert np.all(steps <= rate * dt * (1 + 1e-9))
+    assert np.all(np.abs(sigma) <= 1.2) and sigma[-1] == -1.2  # reached after 1.5 s
+    assert np.all(sigma <= 0.0)

@@ -36,6 +36,7 @@ from cartpend_ros.core.attacks import (
     Q_STRUCTURAL,
     attack_from_psi,
     attack_noise,
+    attack_observe,
     attack_step,
     pack_attack,
 )
@@ -284,6 +285,7 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             if SAMEPSI[b]:
                 for i in range(apsi.shape[0]):
                     apsi[i] = SC[SC_PSI + i, b]
+                attack_observe(k, e, AP[b], AST[b])
                 attack_from_psi(k, tau_cmd, noise, AP[b], AST[b], apsi, aout)
             else:
                 attack_step(k, e, tau_cmd, noise, AP[b], akind[b], ACENT[b], AWIDTH[b], AST[b],

@@ -25,7 +25,8 @@ REFERENCE_TYPES = ('sine', 'step', 'chirp', 'multisine', 'zero')
 DISTURBANCE_TYPES = ('paper', 'none', 'sine', 'noise')
 PLANT_MODELS = ('linear', 'nonlinear')
 ACTIVATIONS = ('tanh', 'logistic', 'rbf')
-ATTACK_TYPES = ('nn', 'bias', 'ramp', 'sine', 'scale', 'noise', 'replay', 'dos', 'none')
+ATTACK_TYPES = ('nn', 'bias', 'ramp', 'sine', 'scale', 'noise', 'replay', 'dos', 'none',
+                'resonant', 'worst_case', 'stealthy')
 CONTROLS = ('ismc', 'state_feedback', 'lqr', 'smc')
 
 
@@ -216,13 +217,22 @@ class AttackParams:
     """The FDI attack on the actuator channel, tau_tilde = tau_cmd + sigma (3)."""
 
     type: str = param('nn', doc='nn: sigma = Psi(e) W + delta_f (4); bias; ramp; sine; scale; '
-                      'noise; replay; dos; none (forward unchanged)', choices=ATTACK_TYPES)
+                      'noise; replay; dos; none (forward unchanged); resonant: a sine at the '
+                      'nominal plant\'s damped natural frequency; worst_case: magnitude '
+                      'sign(L B S), against the switching term (the attacker knows L, C and '
+                      'the nominal model); stealthy: a bias approached at <= rate',
+                      choices=ATTACK_TYPES)
     W: tuple[float, ...] = param((-0.2, -0.5, -0.07, 0.1), unit='N', doc='nn: attack weights W',
                                  length='n_att')
     delta_f: float = param(0.0, unit='N', doc='nn: modelling error delta_f (constant)')
-    magnitude: float = param(1.0, doc='bias: sigma (N); ramp: slope (N/s); sine: amplitude (N); '
-                             'scale: factor k, tau_tilde = k tau_cmd (-); noise: std (N)')
+    magnitude: float = param(1.0, doc='bias: sigma (N); ramp: slope (N/s); sine, resonant: '
+                             'amplitude (N); scale: factor k, tau_tilde = k tau_cmd (-); noise: '
+                             'std (N); worst_case: the bound |sigma| (N); stealthy: the final '
+                             'bias (N)')
     frequency: float = param(1.0, unit='rad/s', doc='sine: angular frequency', lo=0.0)
+    phase: float = param(0.0, unit='rad', doc='resonant: phase of the sine')
+    rate: float = param(0.1, unit='N/s', doc='stealthy: the largest growth of sigma', lo=0.0,
+                        lo_open=True)
     start: float = param(0.0, unit='s', doc='the attack is active for start <= t_k < stop',
                          lo=0.0)
     stop: float = param(-1.0, unit='s', doc='end of the active window; -1 = until the end of the '
