@@ -1,23 +1,29 @@
 #!/usr/bin/env python3
 """Reproduce the paper's Section 4 and examine its claims (README, "Reproducing the paper").
 
-    python scripts/reproduce_paper.py [--out docs]
+    python scripts/reproduce_paper.py [--out docs] [--no-study]
 
 Runs, offline through the compiled core (the same numbers as the graph in lockstep mode), the
 paper experiment and the designed one (L = B+, LMI gain with decay 0.5) in the variants of the
 comparison table, writes the figures of the paper preset and of the designed one (PNG at 300 dpi
-and PDF) to ``<out>/figures/`` and the table to ``<out>/paper_study.md``. About a minute here.
+and PDF) to ``<out>/figures/`` and the table to ``<out>/paper_study.md``; then the Monte-Carlo
+study of ``scripts/study.py`` (``<out>/study.md``, ``<out>/study/``) unless ``--no-study``. About
+a minute for the first part and 15 for the study here (most of it the first compile of the
+core); it prints how long each part took.
 """
 
 from __future__ import annotations
 
 import argparse
 import shutil
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 from cartpend_ros.analysis.metrics import compute_metrics
 from cartpend_ros.analysis.plots import FigureOptions, paper_figures
+from cartpend_ros.analysis.rundir import attack_free_reference
 from cartpend_ros.core.loop import simulate_batch
 from cartpend_ros.experiment import load_experiment
 
@@ -55,8 +61,10 @@ def fmt(v: float) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument('--out', default=str(REPO / 'docs'))
+    ap.add_argument('--no-study', action='store_true', help='skip the Monte-Carlo study')
     args = ap.parse_args()
     out = Path(args.out)
+    t0 = time.perf_counter()
     (out / 'figures').mkdir(parents=True, exist_ok=True)
     configs = [('paper', REPO / 'config' / 'paper.yaml'),
                ('designed', REPO / 'config' / 'designed.yaml')]
@@ -84,10 +92,21 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             figdir = Path(tmp) / 'figures'
             paper_figures(res.columns, res.experiment, figdir,
-                          options=FigureOptions(formats=('png', 'pdf'), dpi=300))
+                          options=FigureOptions(formats=('png', 'pdf'), dpi=300),
+                          reference=attack_free_reference(res.experiment, res.columns))
             for f in sorted(figdir.iterdir()):
                 shutil.copy(f, out / 'figures' / f'{cname}_{f.name}')
-    return 0
+    print(f'paper table and figures: {time.perf_counter() - t0:.0f} s', file=sys.stderr)
+    if args.no_study:
+        return 0
+    sys.path.insert(0, str(REPO / 'scripts'))
+    import study
+
+    t1 = time.perf_counter()
+    code = study.main(['--out', str(out)])
+    print(f'study: {time.perf_counter() - t1:.0f} s; all: {time.perf_counter() - t0:.0f} s',
+          file=sys.stderr)
+    return code
 
 
 if __name__ == '__main__':
