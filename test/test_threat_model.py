@@ -243,3 +243,61 @@ def test_stealthy_attack_grows_no_faster_than_its_rate() -> None:
     assert np.all(steps <= rate * dt * (1 + 1e-9))
     assert np.all(np.abs(sigma) <= 1.2) and sigma[-1] == -1.2  # reached after 1.5 s
     assert np.all(sigma <= 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# The controller options under long attacks (item 4; README "A threat model beyond the paper")
+
+ATTACK_WINDOW = {'fdi_attacker.attack.start': 20.0, 'fdi_attacker.attack.stop': 30.0}
+
+
+@pytest.mark.parametrize('attack', [
+    {'fdi_attacker.attack.type': 'dos', 'fdi_attacker.attack.dos_mode': 'hold'},
+    {'fdi_attacker.attack.type': 'replay', 'fdi_attacker.attack.shift': 5.0}])
+def test_options_bound_force_and_estimates_under_dos_and_replay(
+        attack: dict[str, object]) -> None:
+    F, wb = 50.0, 2.0
+    paper = sim('designed', {**attack, **ATTACK_WINDOW}, 35.0)
+    assert np.max(np.abs(paper['effort'])) > 5e3  # the windup the options are for
+    w = {f'w_hat_{i}' for i in range(1, 5)}
+    opts = {**attack, **ATTACK_WINDOW, 'plant.force_limit': F, 'ismc_controller.force_limit': F,
+            'ismc_controller.w_bound': wb, 'ismc_controller.w_leakage': 0.05}
+    got = sim('designed', opts, 35.0)
+    assert np.all(np.abs(got['effort_cmd']) <= F)
+    assert np.all(np.abs(got['effort_applied']) <= F)
+    norm = np.sqrt(sum(got[c] ** 2 for c in w))
+    assert np.all(norm <= wb * (1 + 1e-12)) and np.max(norm) > 0.5 * wb
+    after = got['t'] >= 20.0
+    e_theta = got['theta'] - got['theta_ref']
+    paper_theta = paper['theta'] - paper['theta_ref']
+    assert np.sqrt(np.mean(e_theta[after] ** 2)) < 0.2 * np.sqrt(np.mean(paper_theta[after] ** 2))
+
+
+def test_anti_windup_keeps_the_integral_from_integrating_the_saturation() -> None:
+    """With the limit known, S is the sliding variable of the force delivered: under a long
+    dos the plant-only limit lets W_hat run away, the anti-windup does not."""
+    base = {'fdi_attacker.attack.type': 'dos', **ATTACK_WINDOW, 'plant.force_limit': 50.0}
+    plant_only = sim('designed', base, 35.0)
+    known = sim('designed', {**base, 'ismc_controller.force_limit': 50.0}, 35.0)
+    w = [f'w_hat_{i}' for i in range(1, 5)]
+    peak = {name: float(np.max(np.sqrt(sum(cols[c] ** 2 for c in w))))
+            for name, cols in (('plant_only', plant_only), ('known', known))}
+    assert peak['known'] < 0.05 * peak['plant_only']
+    assert np.mean(plant_only['saturated']) > 0.1 and np.all(known['saturated'] == 0.0)
+
+
+def test_delta_r_hat_bound() -> None:
+    cols = sim('designed', {'fdi_attacker.attack.type': 'replay', **ATTACK_WINDOW,
+                            'ismc_controller.switching': 'adaptive', 'ismc_controller.r': 5.0,
+                            'ismc_controller.delta_r_max': 5.0}, 35.0)
+    dr = cols['delta_r_hat']
+    assert np.all(dr <= 5.0) and np.max(dr) == 5.0
+
+
+def test_options_off_are_the_paper_law() -> None:
+    off = {'ismc_controller.w_bound': 0.0, 'ismc_controller.w_leakage': 0.0,
+           'ismc_controller.force_limit': 0.0, 'ismc_controller.delta_r_max': 0.0,
+           'plant.force_limit': 0.0, 'plant.rate_limit': 0.0, 'plant.delay_steps': 0}
+    a, b = sim('designed', {}), sim('designed', off)
+    for c in a:
+        assert np.array_equal(a[c], b[c]), c
