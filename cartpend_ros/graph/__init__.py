@@ -8,10 +8,13 @@ shutdown order. A run (:func:`~cartpend_ros.graph.run.run_experiment_graph`):
    PID; :mod:`~cartpend_ros.graph.processes`) and the Fast DDS profile
    (:mod:`~cartpend_ros.graph.dds`): every node gets both as ``--params-file`` / environment;
 2. leases a ``ROS_DOMAIN_ID`` no other run on this machine holds, held until the last process
-   of the run is gone (:mod:`~cartpend_ros.graph.domains`);
+   of the run is gone (:mod:`~cartpend_ros.graph.domains`), prints it and writes it with the
+   run's DDS environment into ``run.json`` and ``ros_env.sh`` (:mod:`~cartpend_ros.graph.seats`);
 3. starts ``recorder``, ``fdi_attacker``, ``ismc_controller`` and ``plant`` as separate
    processes, each in its own process group, logging to ``logs/<node>.log``; each dies with the
-   supervisor (``PR_SET_PDEATHSIG`` and a check of its parent, in the node);
+   supervisor (``PR_SET_PDEATHSIG`` and a check of its parent, in the node). A seat left to an
+   outside node (``--external``) is not started: the run waits until the DDS graph shows it
+   taken (:mod:`~cartpend_ros.graph.seats`);
 4. follows ``/plant/status`` of its own run (progress, ``done``) and the processes: a node that
    exits early, stays stopped, or a plant that makes no progress stops the run (exit 1, naming
    the node, with the tail of its log);
