@@ -177,7 +177,8 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     outdir : directory for the files of :data:`PAPER_FIGURES`.
     options : formats, dpi and style (default: :func:`figure_options` from the environment).
     reference : the run table of the same experiment without the attack (same rows), drawn
-        thin and grey in the error and weight figures; None for none.
+        dotted in the error figure (grey) and the weight figure (each weight's colour); None
+        for none.
 
     Returns
     -------
@@ -252,9 +253,9 @@ def _paper_figures(col: dict[str, np.ndarray], exp: Experiment, outdir: Path,
     fig, (ax,) = _figure()
     W_ref = weight_matrix(ref) if ref is not None else None
     if W_ref is not None and W_ref.shape == W_hat.shape:
-        for i in range(W_ref.shape[1]):
-            ax.plot(t, W_ref[:, i], **REFERENCE_STYLE,
-                    label=r'$\hat{W}$ without the attack' if i == 0 else None)
+        for i in range(W_ref.shape[1]):  # each in its weight's colour, faint and dotted
+            ax.plot(t, W_ref[:, i], color=f'C{i}', lw=1.2, ls=':', alpha=0.6,
+                    label=rf'$\hat{{W}}_{i + 1}$ without the attack')
     for i in range(W_hat.shape[1]):
         ax.plot(t, W_hat[:, i], color=f'C{i}', label=rf'$\hat{{W}}_{i + 1}$')
         if comparable:
