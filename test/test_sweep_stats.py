@@ -12,11 +12,10 @@ import pytest
 
 from cartpend_ros.cli import main
 from cartpend_ros.core.errors import InputError
-from cartpend_ros.experiment import load_experiment
+from cartpend_ros.experiment import attack_free, load_experiment
 from cartpend_ros.sweep import SampleResult, build_design
 from cartpend_ros.sweep.stats import (
     RATIO_METRICS,
-    attack_free,
     group_axes,
     group_label,
     ratios,

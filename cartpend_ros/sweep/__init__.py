@@ -31,6 +31,7 @@ Exit codes: 0 done (samples that diverged are rows with ``failed = 1``, not an e
 graph replay failed or did not match; 2 bad input.
 """
 
+from cartpend_ros.experiment import attack_free
 from cartpend_ros.sweep.backends import (
     CHUNK_BYTES,
     LOCAL_WORKERS,
@@ -54,7 +55,7 @@ from cartpend_ros.sweep.replay import (
     graph_indices,
 )
 from cartpend_ros.sweep.spec import Axis, AxisKind, format_value, parse_spec, parse_vary
-from cartpend_ros.sweep.stats import Interval, attack_free, statistics, t_interval
+from cartpend_ros.sweep.stats import Interval, statistics, t_interval
 
 __all__ = [
     'CHUNK_BYTES',

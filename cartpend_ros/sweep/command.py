@@ -161,8 +161,9 @@ def _attack_free_ratios(results: list[SampleResult], indices: list[int],
                         facts: dict[str, Any]) -> float:
     """Run every sample again with the attack off and add the ratios to its metrics; returns
     the simulated seconds of those runs."""
+    from cartpend_ros.experiment import attack_free
     from cartpend_ros.sweep.output import RATIO_SUFFIX
-    from cartpend_ros.sweep.stats import attack_free, with_ratios
+    from cartpend_ros.sweep.stats import with_ratios
 
     if not quiet:
         print('sweep: the same samples without the attack (--attack-free)', file=sys.stderr)

@@ -14,9 +14,10 @@ not fail: n, the mean, the standard deviation s (ddof = 1) and the two-sided Stu
 design's distributions (independent draws), not a range of the values.
 
 ``--attack-free`` runs every sample a second time with ``fdi_attacker.attack.type: none``
-(:func:`attack_free`) and adds, for the :data:`RATIO_METRICS`, the metric divided by the same
-metric of that twin (``<metric>_vs_attack_free``): the attack's effect on the same e(0),
-uncertainties and noise, which varies far less over the samples than the metric itself.
+(:func:`cartpend_ros.experiment.attack_free`) and adds, for the :data:`RATIO_METRICS`, the
+metric divided by the same metric of that twin (``<metric>_vs_attack_free``): the attack's
+effect on the same e(0), uncertainties and noise, which varies far less over the samples than
+the metric itself.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import csv
 import io
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -34,7 +35,6 @@ from cartpend_ros.core.errors import InputError
 from cartpend_ros.sweep.spec import Axis, format_value
 
 if TYPE_CHECKING:
-    from cartpend_ros.core.params import Experiment
     from cartpend_ros.sweep.backends import SampleResult
     from cartpend_ros.sweep.design import Design
 
@@ -163,13 +163,6 @@ RATIO_METRICS: tuple[str, ...] = (
     'chattering',
 )
 """The metrics that ``--attack-free`` divides by the same metric of the attack-free twin."""
-
-
-def attack_free(exp: Experiment) -> Experiment:
-    """The same sample with ``fdi_attacker.attack.type: none`` (everything else unchanged: the
-    same e(0), uncertainties, gains, seed and noise)."""
-    atk = replace(exp.fdi_attacker.attack, type='none')
-    return replace(exp, fdi_attacker=replace(exp.fdi_attacker, attack=atk))
 
 
 def ratios(metrics: Mapping[str, float], free: Mapping[str, float], suffix: str
