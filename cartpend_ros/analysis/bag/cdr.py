@@ -199,11 +199,13 @@ class JointStateDecoder:
     def cell(self, fld: str, name: str, index: int | None = None) -> int | None:
         """Index of the cell (field, name) in :meth:`result`'s columns, or None.
 
-        ``index``: the value's index in ``fld`` when the messages have no ``name`` list.
+        ``index``: the value's index in ``fld`` when the messages do not name it (no ``name``
+        list, or one without ``name``): a joint's position in the graph's layout, as the nodes
+        read a command that does not name ``cart_slider`` (``effort[0]``).
         """
         if name in self.names:
             i = self.names.index(name)
-        elif not self.names and index is not None:
+        elif index is not None:
             i = index
         else:
             return None
