@@ -208,6 +208,9 @@ def test_an_outside_state_feedback_controller_equals_simulate_in_lockstep(tmp_pa
     # no /ismc/state from the outside node: its columns are NaN, and the report says so
     assert np.all(np.isnan(got['sliding_surface'])) and np.all(np.isnan(got['w_hat_1']))
     assert '/ismc/state' in (rundir / 'report.md').read_text()
+    # the record says that the controller's seat was not ours
+    assert 'the seat(s) ismc_controller were held by outside node(s)' in \
+        (rundir / 'report.md').read_text()
 
 
 @pytest.mark.ros

@@ -151,6 +151,8 @@ class RecorderNode(GraphNode):
         writer.set_custom_data('cartpend_ros.seed', str(exp.seed))
         writer.set_custom_data('cartpend_ros.experiment', exp.name)
         writer.set_custom_data('cartpend_ros.n_steps', str(self.n_steps))
+        if self.graph.external:  # seats whose nodes announce nothing: not our record of them
+            writer.set_custom_data('cartpend_ros.external', ','.join(sorted(self.graph.external)))
         writer.open()
         self.writer = writer
         self.bag = ChunkedMcapWriter(writer, self.chunk_size)

@@ -86,6 +86,11 @@ def read_bag(path: str | Path) -> BagData:
         msg = f'bag {where}: no {EXPERIMENT_TOPIC} message; {why}'
         raise BagError(msg)
     exp = _experiment(scan, loc)
+    custom = {**scan.custom_data, **custom_data({'custom_data': loc.metadata.get('custom_data')})}
+    if outside := custom.get('cartpend_ros.external', ''):
+        warnings.append(f'the seat(s) {outside} were held by outside node(s): the experiment '
+                        'gives their sections as the recorder read them from the parameters '
+                        'files, not what those nodes ran')
     for topic, why in scan.bad_topics.items():
         warnings.append(f'{topic}: ignored, {why}')
     if STATE_TOPIC not in scan.decoders or not scan.counts.get(STATE_TOPIC):
