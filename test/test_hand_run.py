@@ -153,14 +153,18 @@ def test_a_readme_recipe_runs_as_printed(name: str, tmp_path: Path, env: object)
 @pytest.mark.slow
 def test_a_node_own_p_value_is_what_the_bag_records(tmp_path: Path, env: object) -> None:
     cwd = workdir(tmp_path)
-    common = '--params-file config/paper.yaml -p duration:=1.0'
+    # two parameters files in ROS order: the second, partial one, changes the duration
+    (cwd / 'short.yaml').write_text('/**:\n  ros__parameters:\n    duration: 1.0\n')
+    common = '--params-file config/paper.yaml --params-file short.yaml'
     procs = start_by_hand([f'recorder --ros-args {common} -p output:=out/bag',
                            f'fdi_attacker --ros-args {common} -p attack.magnitude:=0.5',
                            f'ismc_controller --ros-args {common} -p c2:=2.5',
                            f'plant --ros-args {common}'], cwd, env)
     for code, text in finish(procs):
         assert code == 0, text
-    exp = read_bag(cwd / 'out' / 'bag').experiment
+    data = read_bag(cwd / 'out' / 'bag')
+    exp = data.experiment
+    assert exp.duration == 1.0 and len(data.columns['t']) == 1000
     assert exp.ismc_controller.c2 == 2.5
     assert exp.fdi_attacker.attack.magnitude == 0.5
     assert exp.recorder.output == 'out/bag'
