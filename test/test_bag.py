@@ -8,6 +8,7 @@ test runs the real graph and compares its bag with :func:`simulate` bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import shutil
@@ -519,7 +520,9 @@ def test_graph_bag_equals_simulate(tmp_path: Path, capsys: pytest.CaptureFixture
     data = read_bag(res.bag)
     assert data.warnings == []
     assert not data.salvaged
-    assert data.experiment == exp
+    # the experiment that ran: the given one, recorded where the recorder was told to record
+    assert data.experiment == dataclasses.replace(
+        exp, recorder=dataclasses.replace(exp.recorder, output=str(res.bag)))
     want = simulate(data.experiment).columns
     assert list(data.columns) == list(want)
     differ = {c: float(np.max(np.abs(data.columns[c] - want[c]))) for c in want
