@@ -154,6 +154,10 @@ def test_two_concurrent_lockstep_runs_do_not_meet(tmp_path: Path) -> None:
     assert results[0]['domain'] != results[1]['domain']
     bags = [Path(r['bag']) for r in results]
     a, b = (_decoded(bag) for bag in bags)
+    # the experiment each recorder records names its own bag (recorder.output), and only that
+    for d, bag in ((a, bags[0]), (b, bags[1])):
+        assert all(str(bag) in m for m in d['/experiment'])
+        d['/experiment'] = [m.replace(str(bag), '<bag>') for m in d['/experiment']]
     assert a == b
     exp = load_experiment(PAPER, {'duration': duration})
     n = exp.n_steps()
