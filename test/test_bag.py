@@ -105,12 +105,16 @@ def status(exp: Experiment, k: int, n: int, *, done: bool = False, late: int = 0
 
 def write_bag(path: Path, exp: Experiment, messages: Sequence[tuple[str, bytes]], *,
               attacker: bool = True, chunk_size: int = CHUNK, compress: bool = False,
-              experiment_name: str | None = None) -> Path:
-    """A bag as the recorder writes it; ``messages`` (topic, CDR) in recording order."""
+              experiment_name: str | None = None, plant_state: bool = True) -> Path:
+    """A bag as the recorder writes it; ``messages`` (topic, CDR) in recording order
+    (``plant_state=False``: as it wrote them before ``/plant/state`` existed)."""
     topics = ['/joint_states', '/clock', '/reference', '/effort_cmd', '/effort', '/plant/state',
               '/attack/signal', '/ismc/state', '/plant/status']
     if not attacker:
         topics = [t for t in topics if t not in ('/effort_cmd', '/attack/signal')]
+    if not plant_state:
+        topics.remove('/plant/state')
+        messages = [(t, m) for t, m in messages if t != '/plant/state']
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     if compress:
         from rosbags.rosbag2 import CompressionFormat, CompressionMode
@@ -243,6 +247,16 @@ def test_without_attacker(tmp_path: Path) -> None:
                      attacker=False)
     data = read_bag(path)
     assert data.warnings == []
+    assert_table_equal(data.columns, cols)
+
+
+def test_a_bag_from_before_plant_state_reads_the_state_from_joint_states(
+        tmp_path: Path, paper: tuple[Experiment, dict[str, np.ndarray]]) -> None:
+    exp, cols = paper  # no sensor models: the measured state is the true one
+    path = write_bag(tmp_path / 'old', exp, run_messages(exp, cols), plant_state=False)
+    data = read_bag(path)
+    assert len(data.warnings) == 1
+    assert 'the bag has no /plant/state (recorded before it existed)' in data.warnings[0]
     assert_table_equal(data.columns, cols)
 
 

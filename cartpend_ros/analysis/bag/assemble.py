@@ -22,6 +22,7 @@ from cartpend_ros.analysis.bag.sources import (
     column_sources,
     expected_topics,
 )
+from cartpend_ros.core import topology
 from cartpend_ros.core.columns import REALTIME_COLUMNS, table_columns
 from cartpend_ros.core.topology import Graph
 
@@ -68,6 +69,31 @@ def align_steps(stamps: I64, dt_ns: int, n_steps: int, topic: str, warnings: lis
     return Aligned(steps, idx[first], int(steps[-1]) if len(steps) else -1)
 
 
+def _before_plant_state(scan: Scan, sources: dict[str, tuple[str, str, str]],
+                        absent: dict[str, float], warnings: list[str]) -> None:
+    """A bag written before ``/plant/state`` existed (no such channel, but ``/joint_states``):
+    the plant's state is its ``/joint_states`` (the measured state was the true one, there were
+    no sensor models), the applied force its ``/effort`` and nothing saturated."""
+    true_state, measured = topology.PLANT_STATE.name, topology.JOINT_STATES.name
+    if true_state in scan.channel_topics or measured not in scan.channel_topics:
+        return
+    moved = []
+    for col in ('x', 'theta', 'x_dot', 'theta_dot'):
+        meas = f'{col}_meas'
+        if col in sources and meas in sources:
+            sources[col] = sources[meas]
+            moved.append(col)
+    if 'effort_applied' in sources and 'effort' in sources:
+        sources['effort_applied'] = sources['effort']
+        moved.append('effort_applied')
+    if 'saturated' in sources:
+        del sources['saturated']
+        absent['saturated'] = 0.0
+    if moved:
+        warnings.append(f'the bag has no {true_state} (recorded before it existed): '
+                        f'{", ".join(moved)} are read from {measured} and {topology.EFFORT.name}')
+
+
 def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str]
               ) -> dict[str, F64]:
     """The run table of a scanned bag, in the order of ``core.columns.table_columns(n)``,
@@ -81,6 +107,7 @@ def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str]
     graph = Graph.from_recorded(scan.channel_topics)
     sources = column_sources(n_w, graph)
     absent = graph.absent_columns(n_w)  # no node of this run publishes them
+    _before_plant_state(scan, sources, absent, warnings)
     decoded = {t: d.result() for t, d in scan.decoders.items()}
     aligned = {t: align_steps(decoded[t][0], dt_ns, n_steps, t, warnings,
                               beyond_ok=t == STATUS) for t in decoded}
