@@ -77,7 +77,7 @@ def _before_plant_state(scan: Scan, sources: dict[str, tuple[str, str, str]],
     true_state, measured = topology.PLANT_STATE.name, topology.JOINT_STATES.name
     if true_state in scan.channel_topics or measured not in scan.channel_topics:
         return
-    moved = []
+    moved: list[str] = []
     for col in ('x', 'theta', 'x_dot', 'theta_dot'):
         meas = f'{col}_meas'
         if col in sources and meas in sources:
