@@ -17,7 +17,12 @@ into ``/plant/status`` and ``/graph/ready``: a node acts only on control message
 and ``graph.supervisor_pid`` (int, default 0: none; the node ends when that process, its
 parent, is gone: ``PR_SET_PDEATHSIG`` at start and a check of the parent on a timer);
 ``graph.external`` (string, default '': the seats taken by outside nodes, comma-separated, e.g.
-``ismc_controller``; no node waits for their readiness: see ``topology.Graph``).
+``ismc_controller``; no node waits for their readiness: see ``topology.Graph``) and
+``graph.keep_spinning`` (bool, default false; a node started without a supervisor ends by
+itself once the run is over unless it is true).
+
+Readiness messages carry the values each node runs (:mod:`cartpend_ros.nodes.announce`): a
+node that hears shared values different from its own stops with exit 2 before step 0.
 
 The supervisor gives its runtime parameters in a parameters file of their own whose first line
 is :data:`RUNTIME_HEADER` (paths and names reach rcl quoted, never as ``-p name:=value``); such
