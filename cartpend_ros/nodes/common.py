@@ -4,9 +4,8 @@ Readiness (interfaces.md, lockstep protocol): no step may be published before ev
 publisher and subscription of the graph has matched its peers, the recorder's included. Each
 node creates its endpoints from the graph's declaration (:mod:`cartpend_ros.core.topology`),
 which also says how many peers each must see for the nodes present; once they have matched it
-announces its name on ``/graph/ready`` (transient-local, so a late plant still hears it). The
-plant, the time master, starts step 0 once it has heard every peer and its own endpoints have
-matched.
+announces its name and the values it runs on ``/graph/ready`` (transient-local; see
+:mod:`cartpend_ros.nodes.announce`). The plant starts step 0 once it has heard every peer.
 
 Runtime parameters that are not part of the experiment: ``graph.attacker`` (bool, default true;
 false when the controller publishes ``/effort`` itself) and ``graph.recorder`` (bool, default
@@ -17,12 +16,8 @@ into ``/plant/status`` and ``/graph/ready``: a node acts only on control message
 and ``graph.supervisor_pid`` (int, default 0: none; the node ends when that process, its
 parent, is gone: ``PR_SET_PDEATHSIG`` at start and a check of the parent on a timer);
 ``graph.external`` (string, default '': the seats taken by outside nodes, comma-separated, e.g.
-``ismc_controller``; no node waits for their readiness: see ``topology.Graph``) and
-``graph.keep_spinning`` (bool, default false; a node started without a supervisor ends by
-itself once the run is over unless it is true).
-
-Readiness messages carry the values each node runs (:mod:`cartpend_ros.nodes.announce`): a
-node that hears shared values different from its own stops with exit 2 before step 0.
+``ismc_controller``; see ``topology.Graph``), ``graph.keep_spinning`` (bool, default false:
+a node without a supervisor ends by itself after the run).
 
 The supervisor gives its runtime parameters in a parameters file of their own whose first line
 is :data:`RUNTIME_HEADER` (paths and names reach rcl quoted, never as ``-p name:=value``); such
