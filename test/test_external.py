@@ -21,6 +21,7 @@ import ast
 import contextlib
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -250,4 +251,6 @@ def test_an_outside_forwarder_in_the_attacker_seat_equals_simulate(tmp_path: Pat
     for col in (*STATE, *REFERENCE, 'effort_cmd', 'effort', 'sliding_surface', 'w_hat_1'):
         assert np.max(np.abs(got[col] - want[col])) <= 1e-9, col
     assert np.all(np.isnan(got['attack']))  # the outside node sent no /attack/signal
-    assert 'outside fdi_attacker: seen (effort_forwarder)' in err
+    # named from the DDS graph, or 'stepping' when the plant had started before the
+    # supervisor's next look (its counts already held: a loaded machine)
+    assert re.search(r'outside fdi_attacker: seen \((effort_forwarder|stepping)\)', err), err

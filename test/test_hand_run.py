@@ -24,7 +24,7 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 PAPER = ROOT / 'config' / 'paper.yaml'
-TIMEOUT_S = 600  # a loaded machine; first starts may compile the core
+TIMEOUT_S = 300  # a loaded machine (make setup compiles the core ahead)
 
 
 @pytest.fixture

@@ -41,7 +41,6 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions, install_signal_handlers
 from rclpy.task import Future
 from std_msgs.msg import String
 
@@ -63,6 +62,7 @@ from cartpend_ros.nodes.realtime import (
     set_background,
     set_realtime_priority,
 )
+from cartpend_ros.nodes.startup import Interruptible, init_quietly, rcl_reason
 
 RCLError = rclpy_implementation.RCLError
 
@@ -81,6 +81,10 @@ RECORDER_SILENT_MIN_S = 30.0
 LINGER_S = 1.0
 END_WAIT_S = 60.0
 END_CHECK_S = 0.1
+# A node that refuses to start (nodes/announce.py) stays until every node of ours has matched
+# its refusal, plus a grace for the delivery, at most REFUSAL_WAIT_S.
+REFUSAL_GRACE_S = 0.5
+REFUSAL_WAIT_S = 30.0
 
 
 def longest_plant_silence_s(exp: Experiment) -> float:
@@ -203,6 +207,7 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         # what the other nodes of this run announce they run (nodes/announce.py)
         self.heard_tokens: set[str] = set()
         self.announced: dict[str, Announcement] = {}
+        self.refused = False  # disagreed with another node: ends with exit 2, never starts
         self._announce_sub = self.subscription(topology.READY, self._on_announcement, raw=False)
         self._ready_timer: Any = None
         self._states_sub: Any = None
@@ -336,6 +341,8 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         if missing:
             self._log_waiting(missing)
             return
+        if self.refused:
+            return
         if not self._ready_sent:
             if not self.may_announce():
                 return
@@ -366,16 +373,39 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
             return
         self.announced[name] = values
         error = disagreement_error(self.seat.name, self.exp, {name: values})
-        if error and self.exit_code is None:
+        if error and self.exit_code is None and not self.refused:
             self.on_disagreement(error)
 
     def on_disagreement(self, error: str) -> None:
         """Another node runs different shared values: say so to every node (a refusal with this
-        node's values) and end with exit 2, before step 0."""
+        node's values, transient-local) and end with exit 2, before step 0 — once every node of
+        ours has matched the refusal (a node that starts later still hears it), at the latest
+        after :data:`REFUSAL_WAIT_S`."""
+        if self.refused:
+            return
+        self.refused = True
+        self.get_logger().error(error)
         token = ready_token(self.get_name(), self.run_id)
         self._ready_pub.publish(String(data=announcement(token, self.seat.name, self.exp,
                                                          refusal=True)))
-        self.finish(2, error)
+        peers = {n for n in topology.READY.subscribers
+                 if self.graph.ours(n) and n != self.seat.name}
+        t0 = time.monotonic()
+        matched: list[float] = []
+        seen: set[str] = set()  # ever seen: a peer that matched and has left counts
+
+        def check() -> None:
+            now = time.monotonic()
+            if not matched:
+                with contextlib.suppress(RCLError):
+                    seen.update(i.node_name for i in
+                                self.get_subscriptions_info_by_topic(topology.READY.name))
+                if peers <= seen:
+                    matched.append(now)
+            if (matched and now - matched[0] >= REFUSAL_GRACE_S) or now - t0 >= REFUSAL_WAIT_S:
+                self.finish(2)
+
+        self._end_timer = self.create_timer(END_CHECK_S, check, clock=self._steady())
 
     def may_announce(self) -> bool:
         """Whether the node may announce its readiness once its endpoints have matched (the
@@ -404,8 +434,9 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
     def _end_when_plant_left(self) -> None:
         """A node downstream of the plant: end once the plant has left the graph; exit 0 if
         every step reached this node, else 1."""
-        if self.exit_code is not None or self._states_sub.get_publisher_count() > 0:
-            return
+        if (self.exit_code is not None or self.refused
+                or self._states_sub.get_publisher_count() > 0):
+            return  # a refusing node ends with exit 2 by itself
         keep = ' (-p graph.keep_spinning:=true keeps a node spinning)'
         if self.states_heard >= self.n_steps:
             self.finish(0, f'the plant has finished ({self.states_heard} steps); ending{keep}')
@@ -448,74 +479,6 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
             self.done.set_result(code)
 
 
-def _rcl_reason(exc: Exception) -> str:
-    """The readable head of an rcl error: without rcl's source locations and lexer detail."""
-    text = ' '.join(str(exc).split())
-    text = text.removeprefix('failed to initialize rcl: ')
-    for cut in ('. Error:', ', at /'):
-        text = text.split(cut, 1)[0]
-    return text
-
-
-def _init_quietly(argv: Sequence[str]) -> None:
-    """``rclpy.init(args=argv)`` with rcl's own stderr output held back while it parses.
-
-    On malformed ``--ros-args`` rcl logs its own error line before rclpy raises, which would
-    make two lines of one error; the caller prints the one. On success whatever rcl wrote is
-    passed on unchanged. A file, not a pipe, holds it: nothing can block on a full buffer.
-    """
-    import tempfile
-
-    sys.stderr.flush()
-    with tempfile.TemporaryFile() as held:
-        saved = os.dup(2)
-        os.dup2(held.fileno(), 2)
-        try:
-            # rclpy's signal handlers once the node is built (see _Interruptible)
-            rclpy.init(args=list(argv), signal_handler_options=SignalHandlerOptions.NO)
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        held.seek(0)
-        if text := held.read():
-            os.write(2, text)
-
-
-class _Interruptible:
-    """SIGINT and SIGTERM raise KeyboardInterrupt while the node is built (rclpy's handlers,
-    installed after, would only shut the context down and let a first-start compilation of the
-    core run on for seconds); an interruption is remembered, and what it breaks (numba's
-    half-done compilation) is not reported."""
-
-    SIGNALS = ('SIGINT', 'SIGTERM')
-
-    def __init__(self) -> None:
-        import signal
-
-        self.signum = 0
-        self.old = {getattr(signal, s): signal.getsignal(getattr(signal, s)) for s in self.SIGNALS}
-
-    def __enter__(self) -> _Interruptible:
-        import signal
-
-        for s in self.old:
-            signal.signal(s, self._on_signal)
-        return self
-
-    def _on_signal(self, signum: int, frame: Any) -> None:
-        if not self.signum:
-            self.signum = signum
-            sys.unraisablehook = lambda _: None  # "Exception ignored in ctypes callback"
-        raise KeyboardInterrupt
-
-    def __exit__(self, *exc: object) -> None:
-        import signal
-
-        for s, h in self.old.items():
-            signal.signal(s, h)
-        install_signal_handlers(SignalHandlerOptions.ALL)
-
-
 def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] | None = None
              ) -> int:
     """The Jazzy node main: init, build, spin until done, destroy, try_shutdown.
@@ -541,14 +504,14 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
         print(f'error: {exc}', file=sys.stderr)
         return 2
     try:
-        _init_quietly(argv)
+        init_quietly(argv)
     except RCLError as exc:  # malformed --ros-args (a rule, a -p value rcl cannot parse)
-        print(f"error: bad ROS arguments {' '.join(argv[1:])!r}: {_rcl_reason(exc)}",
+        print(f"error: bad ROS arguments {' '.join(argv[1:])!r}: {rcl_reason(exc)}",
               file=sys.stderr)
         return 2
     node: GraphNode | None = None
     code = 0
-    building = _Interruptible()
+    building = Interruptible()
     try:
         try:
             from cartpend_ros.core import compile_notice
