@@ -166,7 +166,11 @@ def settling_time(t: F64, e: F64, *, fraction: float = SETTLE_FRACTION,
     if e.size == 0 or not np.all(np.isfinite(e)):
         return NAN
     a = np.abs(e)
-    band = max(fraction * float(a.max()), floor)
+    return _stays_within(t, a, max(fraction * float(a.max()), floor))
+
+
+def _stays_within(t: F64, a: F64, band: float) -> float:
+    """t_{k*+1} - t_0 with k* the last row where a_k > band; 0 if none, NaN if the last."""
     out = np.flatnonzero(a > band)
     if out.size == 0:
         return 0.0
@@ -182,13 +186,7 @@ def tube_time(t: F64, e: F64, radius: float) -> float:
     the last row or ``e`` holds a non-finite value). :func:`settling_time` with a fixed band."""
     if e.size == 0 or not np.all(np.isfinite(e)):
         return NAN
-    out = np.flatnonzero(np.abs(e) > radius)
-    if out.size == 0:
-        return 0.0
-    k = int(out[-1])
-    if k + 1 >= t.size:
-        return NAN
-    return float(t[k + 1] - t[0])
+    return _stays_within(t, np.abs(e), radius)
 
 
 def weights_comparable(exp: Experiment, n_w: int) -> bool:

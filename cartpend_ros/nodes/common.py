@@ -238,14 +238,15 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         """A subscription to a declared topic (raw CDR bytes unless ``raw=False``), with its
         readiness check; on ``node`` instead of this node if given."""
         owner = self if node is None else node
-        if topic is topology.JOINT_STATES and node is None:
+        # counted only where it is used (a node started by hand ends by it): no extra call
+        # per message on the 1 kHz path of a supervised run
+        if topic is topology.JOINT_STATES and node is None and self.ends_by_itself():
             inner = callback
 
             def callback(msg: Any) -> None:
                 self.states_heard += 1
                 inner(msg)
 
-            self._states_sub = None  # set below
         sub = owner.create_subscription(message_class(topic.type), topic.name, callback,
                                         _qos_of(topic), raw=raw)
         if topic is topology.JOINT_STATES and node is None:
