@@ -32,6 +32,7 @@ setup(
             'plant = cartpend_ros.nodes.plant:main',
             'ismc_controller = cartpend_ros.nodes.controller:main',
             'fdi_attacker = cartpend_ros.nodes.attacker:main',
+            'attack_detector = cartpend_ros.nodes.detector:main',
             'recorder = cartpend_ros.nodes.recorder:main',
         ],
     },

@@ -9,8 +9,10 @@ Figures (medians of R repetitions):
   ``EventsExecutor`` and ``SingleThreadedExecutor``, with the minimal 4 topics and with the real
   graph's 7 per-step topics;
 - the real graph in lockstep, with and without the recorder (steps/s from the plant's own
-  ``done: N steps in X s`` line: the loop alone, without start-up);
-- time from starting the four processes to the first step;
+  ``done: N steps in X s`` line: the loop alone, without start-up), and recorded without the
+  attack detector (``cartpend run --no-detector``): the fifth node's cost, side by side (the
+  unrecorded graph runs without the detector too: nothing would read it);
+- time from starting the five processes to the first step;
 - realtime mode at 1/dt = 1 kHz: on-time share, state-to-effort latency p50/p99/max (from the
   bag's /plant/status), late and missing commands;
 - peak RSS of each node (VmHWM at exit is not available after the fact, so the maximum VmRSS
@@ -93,8 +95,8 @@ class RssSampler:
             time.sleep(0.5)
 
 
-def graph_lockstep(config: Path, duration: float, recorder: bool, tmp: Path
-                   ) -> tuple[float, float, dict[str, int]]:
+def graph_lockstep(config: Path, duration: float, recorder: bool, tmp: Path,
+                   detector: bool = True) -> tuple[float, float, dict[str, int]]:
     """(steps/s of the loop, seconds from process start to step 0, peak RSS per node)."""
     exp = load_experiment(config, {'duration': duration}, name='bench')
     rundir = Path(tempfile.mkdtemp(dir=tmp))
@@ -104,14 +106,14 @@ def graph_lockstep(config: Path, duration: float, recorder: bool, tmp: Path
         # the real thing, through the supervisor
         watcher = threading.Thread(target=_watch_pids, args=(rundir, sampler), daemon=True)
         watcher.start()
-        res = run_experiment_graph(exp, rundir, quiet=True)
+        res = run_experiment_graph(exp, rundir, quiet=True, detector=detector)
         if res.exit_code != 0:
             raise RuntimeError(f'graph failed: {res.message}')
     else:
         (rundir / 'config.yaml').write_text(dump_experiment(exp))
         lease = allocate_domain()
         env = graph_environment(lease.domain_id)
-        extra = ['-p', 'graph.recorder:=false']
+        extra = ['-p', 'graph.recorder:=false', '-p', 'graph.detector:=false']
         procs = [start_node(n, rundir / 'config.yaml', rundir / 'logs', env, extra)
                  for n in ('fdi_attacker', 'ismc_controller', 'plant')]
         for p in procs:
@@ -140,7 +142,7 @@ def graph_lockstep(config: Path, duration: float, recorder: bool, tmp: Path
 def _watch_pids(rundir: Path, sampler: RssSampler) -> None:
     """Find the node processes of a supervised run (by their log path) and sample them."""
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and len(sampler.pids) < 4 and not sampler.stop:
+    while time.monotonic() < deadline and len(sampler.pids) < 5 and not sampler.stop:
         for pid in os.listdir('/proc'):
             if not pid.isdigit():
                 continue
@@ -150,7 +152,8 @@ def _watch_pids(rundir: Path, sampler: RssSampler) -> None:
                 continue
             if str(rundir / 'config.yaml').encode() in cmd:
                 name = Path(cmd[1].decode() if len(cmd) > 1 else cmd[0].decode()).name
-                if name in ('plant', 'ismc_controller', 'fdi_attacker', 'recorder'):
+                if name in ('plant', 'ismc_controller', 'fdi_attacker', 'attack_detector',
+                            'recorder'):
                     sampler.pids.setdefault(name, int(pid))
         time.sleep(0.2)
 
@@ -209,20 +212,26 @@ def main() -> int:
                 bare_res[f'{ex}_{tp}'] = statistics.median(vals)
                 print(f'bare {ex:6s} {tp:7s}: {bare_res[f"{ex}_{tp}"]:8.0f} steps/s', flush=True)
         results['bare_steps_per_s'] = bare_res
-        rec, norec, startups, rss = [], [], [], {}
+        rec, nodet, norec, startups, rss = [], [], [], [], {}
         for _ in range(repeat):
             sps, start, peak = graph_lockstep(config, steps / 1000.0, True, tmp)
             rec.append(sps)
             startups.append(start)
             rss = {k: max(v, rss.get(k, 0)) for k, v in peak.items()}
+            sps3, _, _ = graph_lockstep(config, steps / 1000.0, True, tmp, detector=False)
+            nodet.append(sps3)
             sps2, _, _ = graph_lockstep(config, steps / 1000.0, False, tmp)
             norec.append(sps2)
         results['graph_steps_per_s_recorded'] = statistics.median(rec)
+        results['graph_steps_per_s_recorded_no_detector'] = statistics.median(nodet)
+        results['detector_cost_ratio'] = (results['graph_steps_per_s_recorded']
+                                          / results['graph_steps_per_s_recorded_no_detector'])
         results['graph_steps_per_s_unrecorded'] = statistics.median(norec)
         results['graph_startup_s'] = statistics.median(startups)
         results['graph_peak_rss_bytes'] = rss
         print(f'graph recorded: {results["graph_steps_per_s_recorded"]:.0f} steps/s, '
-              f'unrecorded: {results["graph_steps_per_s_unrecorded"]:.0f} steps/s, '
+              f'without the detector: '
+              f'{results["graph_steps_per_s_recorded_no_detector"]:.0f} steps/s, unrecorded: {results["graph_steps_per_s_unrecorded"]:.0f} steps/s, '
               f'start-up {results["graph_startup_s"]:.2f} s', flush=True)
         results['ratio_recorded_to_bare_events_graph'] = (
             results['graph_steps_per_s_recorded'] / bare_res['events_graph'])

@@ -2,7 +2,7 @@
 
     cartpend sim CONFIG [--duration S] [--set NAME=VALUE ...] [--out DIR]
     cartpend run CONFIG [--duration S] [--mode lockstep|realtime] [--no-attacker]
-                 [--external NODE ...] [--set ...] [--out DIR]
+                 [--no-detector] [--external NODE ...] [--set ...] [--out DIR]
     cartpend analyze BAG [--out DIR]
     cartpend compare RUN_DIR RUN_DIR ... [--out DIR]
     cartpend design CONFIG [--decay RATE] [--json] [--set ...] [--l-pinv]
@@ -174,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser('run', help='run the whole ROS 2 graph, record it, analyse the bag',
                        description='Start the ROS 2 graph (plant, ismc_controller, '
-                                   'fdi_attacker, recorder), record every topic to an MCAP '
+                                   'fdi_attacker, attack_detector, recorder), record every '
+                                   'topic to an MCAP '
                                    'bag, stop the nodes in order and analyse the bag into a '
                                    'run directory (with bag/).')
     _add_config(p)
@@ -187,6 +188,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--no-attacker', action='store_true',
                    help=f'run without the fdi_attacker: the controller publishes {EFFORT.name} '
                         f'itself ({remap})')
+    p.add_argument('--no-detector', action='store_true',
+                   help='run without the attack_detector node (recorded as '
+                        'attack_detector.enabled: false; its table columns are NaN); also '
+                        'when the experiment says attack_detector.enabled: false, and with '
+                        '--external')
     seats = [n.name for n in PROCESS_NODES if n.contract]
     p.add_argument('--external', metavar='NODE', action='append', default=[], choices=seats,
                    help=f'leave the seat of NODE ({", ".join(seats)}; repeatable) to an outside '

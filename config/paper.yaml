@@ -9,7 +9,8 @@
 # These values are the defaults of cartpend_ros/core/params.py.
 #
 # One file, every node: it is a ROS 2 parameters file (--ros-args --params-file) for plant,
-# ismc_controller, fdi_attacker and recorder at once, and `cartpend sim|run` read it the same way.
+# ismc_controller, fdi_attacker, attack_detector and recorder at once, and `cartpend sim|run`
+# read it the same way.
 # Shared values sit under /**, each node's own under its name; nested mappings are dotted names
 # (plant.disturbance.type). Units in the comment beside each value (- = dimensionless; the
 # alternatives of a choice are listed instead). Doubles always carry a decimal point (0.001,
@@ -212,6 +213,29 @@ fdi_attacker:
     interface: joint_state  # joint_state | float64_multi_array | float64
     # float64_multi_array: index of the attacked value
     joint: 0  # -
+
+attack_detector:
+  ros__parameters:
+    # run the attack_detector node in the graph (cartpend run --no-detector: false, and
+    # recorded so); the offline run table has the detector columns either way
+    enabled: true  # -
+    # chi2: window N of the sum of z, control periods
+    window: 50  # -
+    # chi2: alarm when the window sum of z exceeds it (the chi-square quantile of 4 N =
+    # 200 degrees of freedom at 1 - 1e-6 is 309.8, were the residual white Gaussian of
+    # covariance Sigma; to be calibrated)
+    chi2_threshold: 310.0  # -
+    # cusum: drift subtracted from z each step (z has mean 4 for a white Gaussian residual
+    # of covariance Sigma)
+    cusum_drift: 8.0  # -
+    # cusum: alarm when g exceeds it
+    cusum_threshold: 50.0  # -
+    # alarm when |sigma_hat| = |Psi(e) W_hat| exceeds it (above the 0.28 N peak of the
+    # attack-free paper.yaml run)
+    sigma_threshold: 0.3  # N
+    # standard deviation of the unmodelled part of the residual, per channel, added to its
+    # covariance Sigma (docs/metrics.md)
+    floor: [1.0e-09, 1.0e-09, 1.0e-06, 1.0e-06]  # m, rad, m/s, rad/s
 
 recorder:
   ros__parameters:

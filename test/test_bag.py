@@ -26,7 +26,7 @@ from rosbags.typesys import Stores, get_typestore
 from cartpend_ros import cli
 from cartpend_ros.analysis.bag import BagData, analyze_bag, joint_state_layout, read_bag
 from cartpend_ros.analysis.table import read_table
-from cartpend_ros.core.columns import table_columns
+from cartpend_ros.core.columns import DETECTOR_COLUMNS, table_columns
 from cartpend_ros.core.errors import BagError
 from cartpend_ros.core.loop import simulate
 from cartpend_ros.core.params import Experiment
@@ -94,6 +94,11 @@ def step_messages(exp: Experiment, cols: Mapping[str, np.ndarray], k: int,
     if attacker:
         out.append(('/attack/signal', joint_state(t, ['sigma', 'active'],
                                                   (c['attack'], c['attack_active']))))
+    out.append(('/detector/residual', joint_state(
+        t, ['r_x', 'r_theta', 'r_x_dot', 'r_theta_dot', 'z', 'chi2', 'cusum', 'sigma_hat'],
+        [c[name] for name in DETECTOR_COLUMNS[:8]])))
+    out.append(('/detector/alarm', joint_state(t, ['chi2', 'cusum', 'sigma_hat'],
+                                               [c[name] for name in DETECTOR_COLUMNS[8:]])))
     return out
 
 
@@ -109,7 +114,8 @@ def write_bag(path: Path, exp: Experiment, messages: Sequence[tuple[str, bytes]]
     """A bag as the recorder writes it; ``messages`` (topic, CDR) in recording order
     (``plant_state=False``: as it wrote them before ``/plant/state`` existed)."""
     topics = ['/joint_states', '/clock', '/reference', '/effort_cmd', '/effort', '/plant/state',
-              '/attack/signal', '/ismc/state', '/plant/status']
+              '/attack/signal', '/ismc/state', '/detector/residual', '/detector/alarm',
+              '/plant/status']
     if not attacker:
         topics = [t for t in topics if t not in ('/effort_cmd', '/attack/signal')]
     if not plant_state:
@@ -208,7 +214,7 @@ def test_table_equals_simulate(bag: Path, paper: tuple[Experiment, dict[str, np.
     assert not data.salvaged
     assert data.warnings == []
     assert data.experiment == exp
-    assert data.n_messages == 1 + 8 * 400 + 5
+    assert data.n_messages == 1 + 10 * 400 + 5
     assert list(data.columns) == list(table_columns(4))
     assert_table_equal(data.columns, cols)
     assert data.columns['t'][123] == (123 * exp.dt_ns) / 1e9
@@ -387,7 +393,7 @@ def test_salvage_truncated_bag(tmp_path: Path, bag: Path, where: str) -> None:
     if closed_data:
         assert rows == full.n_rows
     else:  # every step in the complete chunks but the last few (cut with the chunk after)
-        steps_in_chunks = (expected - 1) // 8
+        steps_in_chunks = (expected - 1) // 10  # 10 messages per step
         assert steps_in_chunks - 3 <= rows <= steps_in_chunks
     assert_table_equal(data.columns, {c: v[:rows] for c, v in full.columns.items()})
 
@@ -522,7 +528,8 @@ def test_analyze_out_never_overwritten(tmp_path: Path, bag: Path,
 @pytest.mark.ros
 @pytest.mark.slow
 def test_graph_bag_equals_simulate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """Lockstep: the run table of the real graph's bag is simulate's, bit for bit."""
+    """Lockstep: the run table of the real graph's bag is simulate's, bit for bit, the attack
+    detector node's columns included."""
     from cartpend_ros.graph import run_experiment_graph
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -539,6 +546,9 @@ def test_graph_bag_equals_simulate(tmp_path: Path, capsys: pytest.CaptureFixture
         exp, recorder=dataclasses.replace(exp.recorder, output=str(res.bag)))
     want = simulate(data.experiment).columns
     assert list(data.columns) == list(want)
+    # the attack_detector node ran: its columns are in the bag, and equal the core's below
+    assert data.experiment.attack_detector.enabled
+    assert all(np.isfinite(data.columns[c]).all() for c in DETECTOR_COLUMNS)
     differ = {c: float(np.max(np.abs(data.columns[c] - want[c]))) for c in want
               if not np.array_equal(data.columns[c], want[c])}
     assert not differ, f'graph table != simulate (column: max abs difference): {differ}'

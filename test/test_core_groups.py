@@ -32,8 +32,10 @@ BASE = {'duration': DURATION, 'fdi_attacker.attack.start': 0.05}
 # Choices and bools that only the ROS 2 graph reads (simulate is lockstep and never misses a
 # command): they cannot change a simulation, and the test checks that they do not.
 # the graph's own choices: realtime scheduling, the safe action of a plant that misses
-# commands, and the message type the attacker intercepts
-GRAPH_ONLY = frozenset({'mode', 'plant.safe_action', 'fdi_attacker.interface'})
+# commands, the message type the attacker intercepts, and whether the graph runs the attack
+# detector (the run table has its columns either way: it only observes)
+GRAPH_ONLY = frozenset({'mode', 'plant.safe_action', 'fdi_attacker.interface',
+                        'attack_detector.enabled'})
 
 
 def _changed(v: float, spec: ParamSpec) -> float:

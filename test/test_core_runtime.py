@@ -4,7 +4,8 @@ Each step goes the way of the lockstep graph: the plant publishes x_k (and the f
 over the previous step); the controller steps on x_k (``step(k, t, x)``), publishes
 ``/effort_cmd``, ``/ismc/state`` and ``/reference`` (r_k, T(t_k)), then advances its reference
 model; the attacker answers x_k, r_k and tau_cmd,k with sigma_k; the plant integrates with
-tau_cmd + sigma. Every run-table column the steppers produce must equal the column of
+tau_cmd + sigma; the attack detector steps on what the controller saw and sent. Every
+run-table column the steppers produce must equal the column of
 :func:`~cartpend_ros.core.loop.simulate` bit for bit: this is the graph-equals-``simulate`` test
 without processes, fast enough for every variant.
 """
@@ -16,7 +17,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, table_columns
+from cartpend_ros.core.columns import (
+    DETECTOR_COLUMNS,
+    REFERENCE_COLUMNS,
+    STATE_COLUMNS,
+    table_columns,
+)
+from cartpend_ros.core.detection import Detector
 from cartpend_ros.core.ismc import O_DR, O_LMIN, O_S, O_TAU1, O_TAU2, O_TAU3
 from cartpend_ros.core.loop import simulate
 from cartpend_ros.core.params import Experiment
@@ -82,6 +89,7 @@ def run_steppers(exp: Experiment, n_steps: int) -> tuple[dict[str, np.ndarray], 
     plant = PlantSim(exp, n_steps)
     ctrl = ControllerRuntime(exp)
     att = AttackerRuntime(exp, n_steps)
+    det = Detector(exp)
     cols = {name: np.empty(n_steps) for name in table_columns(ctrl.n)}
     applied = np.empty(n_steps)
     previous = 0.0
@@ -104,6 +112,9 @@ def run_steppers(exp: Experiment, n_steps: int) -> tuple[dict[str, np.ndarray], 
         # plant: integrate over [t_k, t_(k+1)) with tau_tilde_k held
         plant.advance(k, t, tau)
         previous = plant.applied
+        # attack_detector: /detector/residual k and /detector/alarm k, from what the
+        # controller saw (y_k, r_k) and sent (tau_cmd,k, W_hat_k)
+        detected = det.advance(y, r, w_hat, tau_cmd).tolist()
 
         row = {'t': t, 'effort_cmd': tau_cmd, 'effort': tau, 'attack': sigma,
                'sliding_surface': out[O_S], 'reference_input': T,
@@ -115,6 +126,7 @@ def run_steppers(exp: Experiment, n_steps: int) -> tuple[dict[str, np.ndarray], 
         row.update(zip(STATE_COLUMNS, x, strict=True))
         row.update(zip(REFERENCE_COLUMNS, r, strict=True))
         row.update({f'w_hat_{i + 1}': w for i, w in enumerate(w_hat)})
+        row.update(zip(DETECTOR_COLUMNS, detected, strict=True))
         assert set(row) == set(cols)
         for name, v in row.items():
             cols[name][k] = v

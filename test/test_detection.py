@@ -23,18 +23,23 @@ from cartpend_ros.analysis.detection import (
     detection_metrics,
     detection_table,
 )
-from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, w_hat_name
+from cartpend_ros.core.columns import (
+    DETECTOR_COLUMNS,
+    REFERENCE_COLUMNS,
+    STATE_COLUMNS,
+    table_columns,
+    w_hat_name,
+)
 from cartpend_ros.core.detection import (
     TESTS,
-    Chi2Window,
-    Cusum,
     Detector,
     DetectorConfig,
-    ResidualGenerator,
-    ThresholdTest,
     detect,
+    detector_columns,
     discrete_model,
+    recorded_detection,
     residual_covariance,
+    window_statistics,
     zoh,
 )
 from cartpend_ros.core.errors import InputError
@@ -114,50 +119,57 @@ def test_covariance_with_sensor_noise_normalizes_z_to_mean_4(paper: Experiment) 
 
 # ---------------------------------------------------------------- the statistics by hand
 
+def _statistics(z: list[float], window: int, drift: float) -> tuple[list[float], list[float]]:
+    out = np.empty((len(z), 2))
+    window_statistics(np.array(z, dtype=np.float64), window, drift, out)
+    return out[:, 0].tolist(), out[:, 1].tolist()
+
+
 def test_chi2_window_and_cusum_equal_hand_computed_values() -> None:
     z = [1.0, 2.0, 3.0, 4.0, 5.0, 0.5, 0.0]
-    chi2 = Chi2Window(window=3, threshold=8.0)
-    cusum = Cusum(drift=2.0, threshold=2.5)
-    s, g, a_s, a_g = [], [], [], []
-    for v in z:
-        si, ai = chi2.update(v)
-        gi, bi = cusum.update(v)
-        s.append(si)
-        g.append(gi)
-        a_s.append(ai)
-        a_g.append(bi)
+    s, g = _statistics(z, 3, 2.0)  # the compiled updates detector_step makes
     # windows {1}, {1,2}, {1,2,3}, {2,3,4}, {3,4,5}, {4,5,.5}, {5,.5,0}
     assert s == [1.0, 3.0, 6.0, 9.0, 12.0, 9.5, 5.5]
     # g = max(0, g + z - 2): 0, 0, 1, 3, 6, 4.5, 2.5
     assert g == [0.0, 0.0, 1.0, 3.0, 6.0, 4.5, 2.5]
-    assert a_s == [False, False, False, True, True, True, False]
-    assert a_g == [False, False, False, True, True, True, False]  # 2.5 is not > 2.5
-    assert chi2.first_alarm == 3 and cusum.first_alarm == 3
-    th = ThresholdTest(0.3)
-    out = [th.update(x) for x in (0.1, -0.2, -0.31, 0.29, 0.4)]
-    assert [a for _, a in out] == [False, False, True, False, True]
-    assert out[2][0] == 0.31 and th.first_alarm == 2
+
+
+def test_the_running_window_sum_stays_the_exact_sum(paper: Experiment) -> None:
+    """The running sum (summed afresh at each wrap) against math.fsum of the window, over
+    spikes of 1e6 among values of 1e-3: within a few ulps of the spike, and exact at a wrap."""
+    rng = np.random.default_rng(3)
+    z = rng.exponential(1e-3, 2000)
+    z[rng.integers(0, 2000, 20)] = 1e6
+    for window in (1, 7, 50):
+        s, _ = _statistics(z.tolist(), window, 1.0)
+        exact = [math.fsum(z[max(0, k - window + 1):k + 1]) for k in range(z.size)]
+        assert np.max(np.abs(np.array(s) - exact)) < 1e-9
+        wraps = np.arange(window - 1, z.size, window)
+        np.testing.assert_allclose(np.array(s)[wraps], np.array(exact)[wraps], rtol=1e-14)
 
 
 def test_z_is_the_residual_normalized_by_sigma(paper: Experiment) -> None:
     m = discrete_model(paper)
-    gen = ResidualGenerator(m, np.diag([4.0, 1.0, 0.25, 1.0]))
+    cfg = DetectorConfig(covariance=tuple(np.diag([4.0, 1.0, 0.25, 1.0]).ravel()))
+    det = Detector(paper, cfg)
     y0 = np.array([0.1, -0.2, 0.3, 0.05])
-    r0, z0 = gen.step(y0, 2.0)
-    assert np.all(r0 == 0.0) and z0 == 0.0
+    s0 = det.step(y0, y0, np.zeros(4), 2.0)
+    assert np.all(s0.residual == 0.0) and s0.z == 0.0
     y1 = m.Phi @ y0 + m.Gamma * 2.0 + np.array([2.0, 1.0, 0.5, -3.0])
-    r1, z1 = gen.step(y1, 0.0)
-    np.testing.assert_allclose(r1, [2.0, 1.0, 0.5, -3.0], rtol=0.0, atol=1e-14)
-    assert z1 == pytest.approx(4.0 / 4.0 + 1.0 + 0.25 / 0.25 + 9.0, rel=1e-12)
+    s1 = det.step(y1, y1, np.zeros(4), 0.0)
+    np.testing.assert_allclose(s1.residual, [2.0, 1.0, 0.5, -3.0], rtol=0.0, atol=1e-14)
+    assert s1.z == pytest.approx(4.0 / 4.0 + 1.0 + 0.25 / 0.25 + 9.0, rel=1e-12)
 
 
-def test_a_nonfinite_measurement_never_alarms() -> None:
-    cusum = Cusum(drift=1.0, threshold=0.5)
-    chi2 = Chi2Window(window=2, threshold=0.5)
-    for v in (math.nan, 10.0):
-        assert cusum.update(v)[1] is False
-    assert chi2.update(math.nan)[1] is False
-    assert cusum.first_alarm is None and chi2.first_alarm is None
+def test_a_nonfinite_measurement_never_alarms(paper: Experiment) -> None:
+    s, g = _statistics([math.nan, 10.0, 10.0, 0.0], 2, 1.0)
+    assert math.isnan(s[0]) and math.isnan(s[1]) and s[2:] == [20.0, 10.0]  # left the window
+    assert all(math.isnan(v) for v in g)  # the CUSUM stays NaN
+    det = Detector(paper, DetectorConfig(chi2_threshold=1e-30, cusum_threshold=1e-30))
+    det.step(np.zeros(4), np.zeros(4), np.zeros(4), 0.0)
+    st = det.step(np.full(4, math.nan), np.zeros(4), np.zeros(4), 0.0)
+    assert st.alarms == (False, False, False) and math.isnan(st.z)
+    assert det.first_alarms == {'chi2': None, 'cusum': None, 'sigma_hat': None}
 
 
 # ---------------------------------------------------------------- alarm steps, exactly
@@ -262,6 +274,8 @@ def test_bad_configuration_and_tables_are_input_errors(paper: Experiment) -> Non
         DetectorConfig(covariance=(1.0, 2.0))
     with pytest.raises(InputError, match='not positive definite'):
         Detector(paper, DetectorConfig(floor=(0.0, 0.0, 0.0, 0.0)))
+    with pytest.raises(InputError, match='lacks the detector column'):
+        recorded_detection({'t': np.zeros(3)}, paper)
     cols = _constructed_table(paper)
     del cols['effort_cmd']
     with pytest.raises(InputError, match=r'lacks column.*effort_cmd'):
@@ -327,3 +341,39 @@ def test_the_stepwise_detector_equals_the_offline_pass_bit_for_bit() -> None:
                                                         d.sigma_hat[k])
         assert s.alarms == tuple(bool(d.alarms[t][k]) for t in TESTS)
     assert det.first_alarms == d.first_alarm
+
+
+def test_the_experiment_section_is_the_detector_configuration() -> None:
+    exp = load_experiment(PAPER, overrides={'attack_detector.window': 7,
+                                            'attack_detector.cusum_drift': 3.5})
+    cfg = DetectorConfig.of(exp)
+    assert (cfg.window, cfg.cusum_drift, cfg.covariance) == (7, 3.5, ())
+    assert DetectorConfig.of(load_experiment(PAPER)) == DetectorConfig()  # the defaults
+    assert Detector(exp).config == cfg
+
+
+def test_the_run_table_has_the_detector_columns_of_its_own_inputs() -> None:
+    """simulate's table ends with the detector's columns, computed from its columns after the
+    run (the detector observes only): equal to detect() on the table, to the stepwise detector
+    (test above), unchanged by attack_detector.enabled, and kept with ``record``."""
+    from cartpend_ros.core.loop import simulate
+
+    exp = load_experiment(PAPER, overrides={'fdi_attacker.attack.type': 'bias',
+                                            'fdi_attacker.attack.start': 0.5})
+    res = simulate(exp, duration=1.0)
+    assert tuple(res.columns) == table_columns(4)
+    assert tuple(res.columns)[-len(DETECTOR_COLUMNS):] == DETECTOR_COLUMNS
+    d = detect(res.columns, exp)
+    recorded = recorded_detection(res.columns, exp)
+    for a, b in ((d.z, recorded.z), (d.chi2, recorded.chi2), (d.cusum, recorded.cusum),
+                 (d.sigma_hat, recorded.sigma_hat), (d.residual, recorded.residual)):
+        assert np.array_equal(a, b)
+    assert d.first_alarm == recorded.first_alarm and d.first_alarm['cusum'] == 501
+    off = simulate(exp.replace(attack_detector=dataclasses.replace(exp.attack_detector,
+                                                                   enabled=False)), 1.0)
+    assert all(np.array_equal(off.columns[c], res.columns[c]) for c in res.columns)
+    part = simulate(exp, duration=1.0, record=('x', 'detector_cusum', 'alarm_cusum'))
+    assert list(part.columns) == ['x', 'detector_cusum', 'alarm_cusum']
+    assert np.array_equal(part.columns['detector_cusum'], res.columns['detector_cusum'])
+    own = detector_columns(res.columns, exp)
+    assert all(np.array_equal(own[c], res.columns[c]) for c in DETECTOR_COLUMNS)

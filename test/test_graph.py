@@ -24,7 +24,7 @@ from cartpend_ros.experiment import load_experiment
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / 'config' / 'paper.yaml'
-EXECUTABLES = ('plant', 'ismc_controller', 'fdi_attacker', 'recorder')
+EXECUTABLES = ('plant', 'ismc_controller', 'fdi_attacker', 'attack_detector', 'recorder')
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -14,9 +14,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cartpend_ros.analysis.bag import read_bag
+from cartpend_ros.core.columns import DETECTOR_COLUMNS
+from cartpend_ros.core.detection import detector_columns
 from cartpend_ros.graph import allocate_domain
 
 pytestmark = pytest.mark.ros
@@ -158,6 +161,7 @@ def test_a_node_own_p_value_is_what_the_bag_records(tmp_path: Path, env: object)
     common = '--params-file config/paper.yaml --params-file short.yaml'
     procs = start_by_hand([f'recorder --ros-args {common} -p output:=out/bag',
                            f'fdi_attacker --ros-args {common} -p attack.magnitude:=0.5',
+                           f'attack_detector --ros-args {common} -p window:=7',
                            f'ismc_controller --ros-args {common} -p c2:=2.5',
                            f'plant --ros-args {common}'], cwd, env)
     for code, text in finish(procs):
@@ -167,7 +171,11 @@ def test_a_node_own_p_value_is_what_the_bag_records(tmp_path: Path, env: object)
     assert exp.duration == 1.0 and len(data.columns['t']) == 1000
     assert exp.ismc_controller.c2 == 2.5
     assert exp.fdi_attacker.attack.magnitude == 0.5
+    assert exp.attack_detector.window == 7 and exp.attack_detector.enabled
     assert exp.recorder.output == 'out/bag'
+    # the detector ran with its own window: its columns are the core's on the bag's inputs
+    want = detector_columns(data.columns, exp)
+    assert all(np.array_equal(data.columns[c], want[c]) for c in want)
 
 
 # -- a disagreeing shared value ---------------------------------------------------------------
@@ -178,6 +186,7 @@ def test_a_disagreeing_shared_value_stops_every_node_before_step_0(tmp_path: Pat
     f = '--params-file config/paper.yaml'
     procs = start_by_hand([f'recorder --ros-args {f} -p duration:=2.0 -p output:=bag',
                            f'fdi_attacker --ros-args {f} -p duration:=2.0',
+                           f'attack_detector --ros-args {f} -p duration:=2.0',
                            f'ismc_controller --ros-args {f} -p duration:=3.0',
                            f'plant --ros-args {f} -p duration:=2.0'], cwd, env)
     results = finish(procs)
@@ -220,3 +229,21 @@ def test_no_attacker_is_recorded_as_no_attack_and_sim_reproduces_it(tmp_path: Pa
     assert len(graph_rows) == len(sim_rows) == 1001
     for g, s in zip(graph_rows[1:], sim_rows[1:], strict=True):
         assert [g[i] for i in gi] == [s[i] for i in si]
+
+
+# -- cartpend run --no-detector ---------------------------------------------------------------
+@pytest.mark.slow
+def test_no_detector_is_recorded_and_its_columns_are_nan(tmp_path: Path) -> None:
+    run = tmp_path / 'run'
+    proc = subprocess.run([str(BIN / 'cartpend'), 'run', str(PAPER), '--duration', '0.5',
+                           '--no-detector', '--out', str(run)], capture_output=True, text=True,
+                          timeout=TIMEOUT_S, check=False)
+    assert proc.returncode == 0, proc.stderr
+    data = read_bag(run / 'bag')
+    assert not data.warnings, data.warnings
+    assert data.experiment.attack_detector.enabled is False  # the record is the run
+    assert re.search(r'attack_detector:\n  ros__parameters:\n(.*\n)*?\s+enabled: false',
+                     (run / 'config.yaml').read_text())
+    for c in DETECTOR_COLUMNS:
+        assert np.isnan(data.columns[c]).all(), c
+    assert not (run / 'logs' / 'attack_detector.log').exists()

@@ -19,7 +19,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = 'cartpend_ros'
-EXECUTABLES = ('cartpend', 'plant', 'ismc_controller', 'fdi_attacker', 'recorder')
+EXECUTABLES = ('cartpend', 'plant', 'ismc_controller', 'fdi_attacker', 'attack_detector',
+               'recorder')
 
 
 def setup_call() -> dict[str, ast.expr]:

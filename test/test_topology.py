@@ -8,45 +8,52 @@ import math
 import pytest
 
 from cartpend_ros.core import topology
-from cartpend_ros.core.columns import table_columns
+from cartpend_ros.core.columns import DETECTOR_COLUMNS, table_columns
 from cartpend_ros.core.topology import Graph
 
-COMBOS = list(itertools.product((True, False), repeat=3))  # attacker, recorder, supervised
+# attacker, recorder, supervised, detector
+COMBOS = list(itertools.product((True, False), repeat=4))
 
 
-def _legacy_counts(a: bool, r: bool, s: bool) -> dict[tuple[str, str], int]:
+def _legacy_counts(a: bool, r: bool, s: bool, d: bool) -> dict[tuple[str, str], int]:
     """The readiness counts the nodes used to set by hand (attacker A, recorder R,
-    supervisor S): the oracle the derived counts must reproduce."""
-    A, R, S = int(a), int(r), int(s)
+    supervisor S), with the attack detector D: the oracle the derived counts must reproduce."""
+    A, R, S, D = int(a), int(r), int(s), int(d)
     cmd = '/effort_cmd' if a else '/effort'
     out = {
-        ('pub', '/joint_states'): 1 + A + R, ('pub', '/clock'): R,
+        ('pub', '/joint_states'): 1 + A + D + R, ('pub', '/clock'): R,
         ('pub', '/plant/status'): R + S, ('sub', '/effort'): 1,
-        ('pub', '/reference'): A + R, ('pub', cmd): 1 + R, ('pub', '/ismc/state'): R,
-        ('sub', '/joint_states'): 1,
+        ('pub', '/reference'): A + D + R, ('pub', cmd): 1 + D + R,
+        ('pub', '/ismc/state'): D + R, ('sub', '/joint_states'): 1,
     }
     if a:
         out |= {('pub', '/effort'): 1 + R, ('pub', '/attack/signal'): R,
                 ('sub', '/reference'): 1, ('sub', '/effort_cmd'): 1}
+    if d:  # the detector hears the command where the controller publishes it
+        out |= {('pub', '/detector/residual'): R, ('pub', '/detector/alarm'): R,
+                ('sub', '/reference'): 1, ('sub', '/ismc/state'): 1, ('sub', cmd): 1}
     return out
 
 
-@pytest.mark.parametrize(('a', 'r', 's'), COMBOS)
-def test_readiness_counts_equal_the_hand_set_ones_for_every_subset(a, r, s) -> None:
-    g = Graph.of(attacker=a, recorder=r, supervised=s)
-    for (side, name), want in _legacy_counts(a, r, s).items():
+@pytest.mark.parametrize(('a', 'r', 's', 'd'), COMBOS)
+def test_readiness_counts_equal_the_hand_set_ones_for_every_subset(a, r, s, d) -> None:
+    g = Graph.of(attacker=a, recorder=r, supervised=s, detector=d)
+    for (side, name), want in _legacy_counts(a, r, s, d).items():
         got = g.expected_subscribers(name) if side == 'pub' else g.expected_publishers(name)
-        assert got == want, (side, name, a, r, s)
+        assert got == want, (side, name, a, r, s, d)
 
 
-@pytest.mark.parametrize(('a', 'r', 's'), COMBOS)
-def test_the_recorder_records_every_topic_with_a_publisher(a, r, s) -> None:
-    g = Graph.of(attacker=a, recorder=r, supervised=s)
+@pytest.mark.parametrize(('a', 'r', 's', 'd'), COMBOS)
+def test_the_recorder_records_every_topic_with_a_publisher(a, r, s, d) -> None:
+    g = Graph.of(attacker=a, recorder=r, supervised=s, detector=d)
     names = [t.name for t in g.recorded()]
     want = ['/joint_states', '/clock', '/reference', '/effort_cmd', '/effort', '/plant/state',
-            '/attack/signal', '/ismc/state', '/plant/status']
+            '/attack/signal', '/ismc/state', '/detector/residual', '/detector/alarm',
+            '/plant/status']
     if not a:
         want = [t for t in want if t not in ('/effort_cmd', '/attack/signal')]
+    if not d:
+        want = [t for t in want if not t.startswith('/detector/')]
     assert names == want
     assert [t.name for t in g.per_step()] == want[:-1]
     # the handshake and the flow control are not recorded
@@ -59,8 +66,22 @@ def test_leaving_the_attacker_out_remaps_the_controller_onto_effort() -> None:
     assert g.remap_args('plant') == [] and Graph().remap_args('ismc_controller') == []
     assert g.publishers('/effort') == ['ismc_controller']
     assert g.publishers('/effort_cmd') == []
-    assert g.peers() == {'ismc_controller', 'recorder'}
-    assert Graph().peers() == {'ismc_controller', 'fdi_attacker', 'recorder'}
+    assert g.peers() == {'ismc_controller', 'attack_detector', 'recorder'}
+    assert Graph().peers() == {'ismc_controller', 'fdi_attacker', 'attack_detector', 'recorder'}
+    assert g.subscribers('/effort') == ['attack_detector', 'recorder', 'plant']
+    assert g.subscribers('/effort_cmd') == []
+
+
+def test_the_detector_hears_the_state_the_controller_hears() -> None:
+    """The detector subscribes to the controller's input (a hop added before the controller
+    must move the detector with it) and to everything it sends."""
+    c, d = topology.CONTROLLER.name, topology.DETECTOR.name
+    state_in = [t.name for t in topology.TOPICS if c in t.subscribers and t.kind == 'step']
+    assert state_in == [topology.JOINT_STATES.name]
+    heard = {t.name for t in topology.TOPICS if d in t.subscribers and t.kind == 'step'}
+    sent = {t.name for t in topology.TOPICS if c in t.publishers and t.kind == 'step'}
+    assert heard == {*state_in, *sent}
+    assert Graph.of(detector=False).peers() == {'ismc_controller', 'fdi_attacker', 'recorder'}
 
 
 @pytest.mark.parametrize('n', [1, 4, 9])
@@ -79,6 +100,8 @@ def test_every_table_column_has_one_source(n, attacker) -> None:
     if attacker:
         assert src['effort_cmd'] == ('/effort_cmd', 'effort', 'cart_slider')
         assert src['attack'] == ('/attack/signal', 'position', 'sigma') and not absent
+        assert src['alarm_cusum'] == ('/detector/alarm', 'position', 'cusum')
+        assert src['detector_z'] == ('/detector/residual', 'position', 'z')
     else:  # interfaces.md: without an attacker effort_cmd = effort and attack = 0
         assert src['effort_cmd'] == ('/effort', 'effort', 'cart_slider')
         assert absent == {'attack': 0.0, 'attack_active': 0.0}
@@ -90,8 +113,9 @@ def test_a_topic_without_a_publisher_gives_nan_columns_unless_declared() -> None
 
 
 @pytest.mark.parametrize('a', [True, False])
-def test_a_bag_tells_which_seats_were_taken(a) -> None:
-    g = Graph.of(attacker=a, recorder=True, supervised=False)
+@pytest.mark.parametrize('d', [True, False])
+def test_a_bag_tells_which_seats_were_taken(a, d) -> None:
+    g = Graph.of(attacker=a, recorder=True, supervised=False, detector=d)
     assert Graph.from_recorded(t.name for t in g.recorded()) == g
 
 
@@ -118,3 +142,8 @@ def test_the_readme_topic_table_is_generated_from_the_declaration() -> None:
            'recorder | yes |' in table
     assert 'every node → every node' in table  # /graph/ready: readiness and announcements
     assert 'w_hat_1 … w_hat_n' in table
+
+
+def test_without_the_detector_its_columns_are_nan() -> None:
+    absent = Graph.of(detector=False).absent_columns(4)
+    assert set(absent) == set(DETECTOR_COLUMNS) and all(math.isnan(v) for v in absent.values())

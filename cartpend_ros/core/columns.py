@@ -32,6 +32,18 @@ SIM_EXTRA_COLUMNS: tuple[str, ...] = (
 )
 """Columns after the weights that the loop (and the graph's bag) always has."""
 
+DETECTOR_COLUMNS: tuple[str, ...] = (
+    'residual_x', 'residual_theta', 'residual_x_dot', 'residual_theta_dot',  # r_k, m ... rad/s
+    'detector_z',  # z_k = r_k^T Sigma^-1 r_k, the normalized residual
+    'detector_chi2',  # the chi2 test's statistic: the sum of z over the last N steps
+    'detector_cusum',  # the CUSUM test's statistic g_k
+    'sigma_hat',  # the estimator's attack estimate Psi(e_k) W_hat_k, N (test on |sigma_hat|)
+    'alarm_chi2', 'alarm_cusum', 'alarm_sigma_hat',  # 1 while the test alarms, else 0
+)
+"""The attack detector's columns (core/detection.py, the ``attack_detector`` node), after the
+loop's: computed from the loop's columns after the run (the detector only observes), published
+by the node in the graph (NaN in a bag recorded without it)."""
+
 REALTIME_COLUMNS: tuple[str, ...] = (
     'latency',  # realtime: /joint_states k to /effort k, steady clock, s (NaN when missing)
     'late',  # realtime: 1 if /effort k arrived after step k+1 was due
@@ -50,12 +62,17 @@ def weight_columns(n: int) -> tuple[str, ...]:
     return tuple(w_hat_name(i + 1) for i in range(n))
 
 
-def table_columns(n: int) -> tuple[str, ...]:
-    """Run-table column names of a simulated or lockstep run with n weights."""
+def loop_columns(n: int) -> tuple[str, ...]:
+    """The columns the compiled loop writes, n weights: the run table without the detector's."""
     return BASE_COLUMNS + weight_columns(n) + SIM_EXTRA_COLUMNS
 
 
-# Positions in a row of table_columns(n): base columns directly, the weights from COL_W_HAT,
+def table_columns(n: int) -> tuple[str, ...]:
+    """Run-table column names of a simulated or lockstep run with n weights."""
+    return loop_columns(n) + DETECTOR_COLUMNS
+
+
+# Positions in a row of loop_columns(n): base columns directly, the weights from COL_W_HAT,
 # the columns after them at COL_W_HAT + n + EXTRA_*; a row has COL_W_HAT + n + N_EXTRA columns.
 COL_T = BASE_COLUMNS.index('t')
 COL_STATE = tuple(BASE_COLUMNS.index(c) for c in STATE_COLUMNS)

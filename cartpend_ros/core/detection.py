@@ -43,30 +43,43 @@ Covariance (:func:`residual_covariance`), unless ``DetectorConfig.covariance`` o
   actuator's delay and limits, which the defender's Gamma tau_cmd does not model). Its default
   is small, for the paper's linear plant at 1 ms; a nonlinear plant needs a larger one.
 
-The per-step classes (:class:`ResidualGenerator`, :class:`Chi2Window`, :class:`Cusum`,
-:class:`ThresholdTest`, and :class:`Detector` that combines them) are the one implementation: a
-node calls :meth:`Detector.step` once per step, and :func:`detect` runs the same object over a
-run table, so the two agree bit for bit. Pure numpy (only Psi is the compiled
-:func:`~cartpend_ros.core.activations.psi_eval` the controller uses). A non-finite input makes
-the statistics NaN (never an alarm) for as long as it is in the window or the CUSUM.
+One compiled step, :func:`detector_step`, is the implementation: the ``attack_detector`` node
+calls it once per step (through :class:`Detector`), and :func:`detector_run` calls it over the
+rows of a run table (:func:`detect`, :func:`detector_columns`, which the offline run table of
+:func:`~cartpend_ros.core.loop.simulate` gains), so the two agree bit for bit by construction.
+The chi2 window sum is kept as a running sum (add the new z, subtract the one leaving the
+window), summed afresh over the window every N steps so that its rounding error stays that of
+N additions. A non-finite z makes the window sum NaN (never an alarm; +inf: an alarm) for as
+long as it is in the window, and the CUSUM NaN from then on.
+
+Run-table columns (:data:`~cartpend_ros.core.columns.DETECTOR_COLUMNS`, in the order of the
+step's output vector): ``residual_x ... residual_theta_dot`` (r_k), ``detector_z``,
+``detector_chi2``, ``detector_cusum``, ``sigma_hat`` (signed; the test is on its absolute
+value) and ``alarm_chi2``, ``alarm_cusum``, ``alarm_sigma_hat`` (1 when the test alarms at k).
 """
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 from numpy.typing import NDArray
 
 from cartpend_ros.core.activations import Activation, make_activation, psi_eval
-from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, w_hat_name
+from cartpend_ros.core.columns import (
+    DETECTOR_COLUMNS,
+    REFERENCE_COLUMNS,
+    STATE_COLUMNS,
+    w_hat_name,
+)
 from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.model import error_system, linear_matrices
-from cartpend_ros.core.params import Experiment, param
+from cartpend_ros.core.params import DetectorParams, Experiment, param
 
 F64 = NDArray[np.float64]
 
@@ -75,37 +88,24 @@ TESTS: tuple[str, ...] = ('chi2', 'cusum', 'sigma_hat')
 
 
 @dataclass(frozen=True)
-class DetectorConfig:
-    """Parameters of the detector (not yet in the experiment file: defaults, or pass one).
-
-    Declared with :func:`~cartpend_ros.core.params.param` like the experiment's sections, so
-    that it can become ``Experiment.attack_detector`` without a change of names or units.
+class DetectorConfig(DetectorParams):
+    """The detector's parameters: the experiment's ``attack_detector`` section
+    (:meth:`of`), and ``covariance``, which only a program sets (not in the experiment file).
     """
 
-    enabled: bool = param(True, doc='run the detector')
-    window: int = param(50, doc='chi2: window N of the sum of z, control periods', lo=1,
-                        hi=1000000)
-    chi2_threshold: float = param(310.0, doc='chi2: alarm when the window sum exceeds it '
-                                  '(the chi-square quantile of 4 N = 200 degrees of freedom '
-                                  'at 1 - 1e-6 is 309.8, were the residual white Gaussian with '
-                                  'covariance Sigma; to be calibrated)', lo=0.0, lo_open=True)
-    cusum_drift: float = param(8.0, doc='cusum: drift subtracted from z each step (z has mean '
-                               '4 for a white Gaussian residual of covariance Sigma)', lo=0.0)
-    cusum_threshold: float = param(50.0, doc='cusum: alarm when g exceeds it', lo=0.0,
-                                   lo_open=True)
-    sigma_threshold: float = param(0.3, unit='N', doc='alarm when |Psi(e) W_hat| exceeds it '
-                                  '(above the 0.28 N peak of the attack-free paper.yaml run)',
-                                   lo=0.0, lo_open=True)
-    floor: tuple[float, ...] = param((1e-9, 1e-9, 1e-6, 1e-6), unit='m, rad, m/s, rad/s',
-                                     doc='standard deviation of the unmodelled part of the '
-                                     'residual, per channel', lo=0.0, length=4)
     covariance: tuple[float, ...] = param((), doc='Sigma (16 numbers, row-major) replacing '
                                           'the one built from the experiment; empty: built',
                                           length='any')
 
+    @classmethod
+    def of(cls, exp: Experiment) -> DetectorConfig:
+        """The configuration of ``exp.attack_detector``."""
+        section = exp.attack_detector
+        return cls(**{f.name: getattr(section, f.name) for f in dataclasses.fields(section)})
+
     def __post_init__(self) -> None:
         checks = (
-            ('window', self.window >= 1, 'must be >= 1'),
+            ('window', 1 <= self.window <= 100000, 'must be in [1, 100000]'),
             ('chi2_threshold', self.chi2_threshold > 0.0, 'must be > 0'),
             ('cusum_drift', self.cusum_drift >= 0.0, 'must be >= 0'),
             ('cusum_threshold', self.cusum_threshold > 0.0, 'must be > 0'),
@@ -118,6 +118,11 @@ class DetectorConfig:
             if not ok:
                 msg = f'attack_detector.{name} = {getattr(self, name)!r} {rule}'
                 raise InputError(msg)
+
+
+def config_of(exp: Experiment, config: DetectorConfig | None = None) -> DetectorConfig:
+    """``config``, or the experiment's own (:meth:`DetectorConfig.of`)."""
+    return DetectorConfig.of(exp) if config is None else config
 
 
 class DiscreteModel(NamedTuple):
@@ -194,7 +199,7 @@ def residual_covariance(exp: Experiment, model: DiscreteModel | None = None,
     InputError
         Sigma is not symmetric positive definite (a zero floor without noise, say).
     """
-    config = DetectorConfig() if config is None else config
+    config = config_of(exp, config)
     if config.covariance:
         S = np.asarray(config.covariance, dtype=np.float64).reshape(4, 4)
     else:
@@ -217,90 +222,157 @@ def residual_covariance(exp: Experiment, model: DiscreteModel | None = None,
     return out
 
 
-class ResidualGenerator:
-    """r_k = y_k - (Phi y_(k-1) + Gamma tau_cmd,(k-1)) and z_k = r_k^T Sigma^-1 r_k, per step."""
+# -- the compiled step -----------------------------------------------------------------------
+# Parameters dp: Phi (row-major), Gamma, Sigma^-1 (row-major), then the tests' numbers.
+D_PHI, D_GAMMA, D_SINV = 0, 16, 20
+D_WINDOW, D_CHI2, D_DRIFT, D_CUSUM, D_SIGMA = 36, 37, 38, 39, 40
+N_DP = 41
+# State ds: y_(k-1), tau_cmd,(k-1), k, the window's running sum and its NaN and +inf counts,
+# the CUSUM g, the first alarm step of each test (-1: none), then the window of z (N).
+S_Y, S_TAU, S_K, S_SUM, S_NAN, S_INF, S_G, S_FIRST, S_BUF = 0, 4, 5, 6, 7, 8, 9, 10, 13
+# Output of a step (the order of DETECTOR_COLUMNS): r_k (4), z, chi2, cusum, sigma_hat, and
+# the three alarms (1.0 or 0.0) in the order of TESTS.
+O_R, O_Z, O_CHI2, O_CUSUM, O_SIGMA, O_ALARM = 0, 4, 5, 6, 7, 8
+N_DOUT = 11
+assert len(DETECTOR_COLUMNS) == N_DOUT
 
-    def __init__(self, model: DiscreteModel, Sigma: F64) -> None:
-        self.model = model
-        self.Sigma = np.asarray(Sigma, dtype=np.float64)
-        self.Sigma_inv = np.linalg.inv(self.Sigma)
-        self._y_prev: F64 | None = None
-        self._tau_prev = 0.0
 
-    def step(self, y: F64, tau_cmd: float) -> tuple[F64, float]:
-        """Residual r_k (4,) and z_k of the measurement ``y`` (4,) of this step; then remember
-        ``y`` and this step's command ``tau_cmd`` (N) for the next. r_0 = 0, z_0 = 0."""
-        y = np.asarray(y, dtype=np.float64)
-        if self._y_prev is None:
-            r = np.zeros(4)
+@njit(cache=True)
+def chi2_update(ds: F64, window: int, z: float) -> float:
+    """Put z_k into the window of ``ds`` (step k = ``ds[S_K]``); returns the window sum."""
+    k = int(ds[S_K])
+    j = S_BUF + k % window
+    old = ds[j]
+    ds[j] = z
+    if np.isfinite(old):
+        ds[S_SUM] -= old
+    elif np.isnan(old):
+        ds[S_NAN] -= 1.0
+    else:
+        ds[S_INF] -= 1.0
+    if np.isfinite(z):
+        ds[S_SUM] += z
+    elif np.isnan(z):
+        ds[S_NAN] += 1.0
+    else:
+        ds[S_INF] += 1.0
+    if k % window == window - 1:  # the window wrapped: sum it afresh
+        s = 0.0
+        for i in range(window):
+            v = ds[S_BUF + i]
+            if np.isfinite(v):
+                s += v
+        ds[S_SUM] = s
+    out: float = max(ds[S_SUM], 0.0)
+    if ds[S_NAN] > 0.0:
+        out = np.nan
+    elif ds[S_INF] > 0.0:
+        out = np.inf
+    return out
+
+
+@njit(cache=True)
+def cusum_update(ds: F64, drift: float, z: float) -> float:
+    """g_k = max(0, g_(k-1) + z_k - drift) into ``ds``; NaN stays NaN."""
+    v = ds[S_G] + z - drift
+    g = max(0.0, v) if v == v else np.nan
+    ds[S_G] = g
+    return g
+
+
+@njit(cache=True)
+def _alarm(ds: F64, out: F64, i: int, stat: float, threshold: float, k: int) -> None:
+    a = stat > threshold  # False for NaN
+    out[O_ALARM + i] = 1.0 if a else 0.0
+    if a and ds[S_FIRST + i] < 0.0:
+        ds[S_FIRST + i] = k
+
+
+@njit(cache=True)
+def detector_step(y: F64, r: F64, w_hat: F64, tau_cmd: float, dp: F64, kind: int,
+                  centers: F64, width: float, ds: F64, e: F64, psi: F64, out: F64) -> None:
+    """One step k of the detector (module docstring) into ``out`` (N_DOUT,).
+
+    y: y_k (4,), r: r_k (4,), w_hat: W_hat_k (n,), tau_cmd: the command of step k (N); dp the
+    packed parameters, (kind, centers, width) the controller's Psi, ds the state (advanced),
+    e (4,) and psi (n,) scratch.
+    """
+    k = int(ds[S_K]) + 1
+    ds[S_K] = k
+    for i in range(4):
+        if k == 0:
+            out[O_R + i] = 0.0
         else:
-            r = y - (self.model.Phi @ self._y_prev + self.model.Gamma * self._tau_prev)
-        self._y_prev = y.copy()
-        self._tau_prev = float(tau_cmd)
-        return r, float(r @ self.Sigma_inv @ r)
+            p = dp[D_GAMMA + i] * ds[S_TAU]
+            for j in range(4):
+                p += dp[D_PHI + 4 * i + j] * ds[S_Y + j]
+            out[O_R + i] = y[i] - p
+    z = 0.0
+    for i in range(4):
+        v = 0.0
+        for j in range(4):
+            v += dp[D_SINV + 4 * i + j] * out[O_R + j]
+        z += out[O_R + i] * v
+    for i in range(4):
+        ds[S_Y + i] = y[i]
+        e[i] = y[i] - r[i]
+    ds[S_TAU] = tau_cmd
+    psi_eval(kind, centers, width, e, psi)
+    sh = 0.0
+    for i in range(psi.shape[0]):
+        sh += psi[i] * w_hat[i]
+    chi2 = chi2_update(ds, int(dp[D_WINDOW]), z)
+    g = cusum_update(ds, dp[D_DRIFT], z)
+    out[O_Z] = z
+    out[O_CHI2] = chi2
+    out[O_CUSUM] = g
+    out[O_SIGMA] = sh
+    _alarm(ds, out, 0, chi2, dp[D_CHI2], k)
+    _alarm(ds, out, 1, g, dp[D_CUSUM], k)
+    _alarm(ds, out, 2, abs(sh), dp[D_SIGMA], k)
 
 
-class _Test:
-    """A test on a scalar statistic: alarm flag per step and the first alarm step."""
-
-    def __init__(self) -> None:
-        self.k = -1
-        self.first_alarm: int | None = None
-        """Step of the first alarm, None before it."""
-
-    def _alarm(self, stat: float, threshold: float) -> bool:
-        self.k += 1
-        alarm = bool(stat > threshold)  # False for NaN
-        if alarm and self.first_alarm is None:
-            self.first_alarm = self.k
-        return alarm
+@njit(cache=True)
+def detector_run(Y: F64, R: F64, W: F64, tau: F64, dp: F64, kind: int, centers: F64,
+                 width: float, ds: F64, out: F64) -> None:
+    """:func:`detector_step` over the rows of Y (m, 4), R (m, 4), W (m, n), tau (m,) into
+    ``out`` (m, N_DOUT)."""
+    e = np.empty(4)
+    psi = np.empty(W.shape[1])
+    for k in range(Y.shape[0]):
+        detector_step(Y[k], R[k], W[k], tau[k], dp, kind, centers, width, ds, e, psi, out[k])
 
 
-class Chi2Window(_Test):
-    """Sliding-window chi-square test: s_k = sum of z_j over the last ``window`` steps
-    (exactly rounded, :func:`math.fsum`), alarm when s_k > ``threshold``."""
-
-    def __init__(self, window: int, threshold: float) -> None:
-        super().__init__()
-        self.window = int(window)
-        self.threshold = float(threshold)
-        self._buf = [0.0] * self.window
-
-    def update(self, z: float) -> tuple[float, bool]:
-        """Feed z_k; returns (s_k, alarm_k)."""
-        self._buf[(self.k + 1) % self.window] = float(z)
-        s = math.fsum(self._buf)
-        return s, self._alarm(s, self.threshold)
+@njit(cache=True)
+def window_statistics(z: F64, window: int, drift: float, out: F64) -> None:
+    """The chi2 window sum and the CUSUM of a sequence z (m,) into ``out`` (m, 2), by the same
+    updates :func:`detector_step` makes (for tests on hand-computed values)."""
+    ds = np.zeros(S_BUF + window)
+    for k in range(z.shape[0]):
+        ds[S_K] = k
+        out[k, 0] = chi2_update(ds, window, z[k])
+        out[k, 1] = cusum_update(ds, drift, z[k])
 
 
-class Cusum(_Test):
-    """One-sided CUSUM: g_k = max(0, g_(k-1) + z_k - ``drift``), g_(-1) = 0; alarm when
-    g_k > ``threshold``. No restart after an alarm: g stays high while the attack lasts."""
-
-    def __init__(self, drift: float, threshold: float) -> None:
-        super().__init__()
-        self.drift = float(drift)
-        self.threshold = float(threshold)
-        self.g = 0.0
-
-    def update(self, z: float) -> tuple[float, bool]:
-        """Feed z_k; returns (g_k, alarm_k)."""
-        v = self.g + float(z) - self.drift
-        self.g = max(0.0, v) if v == v else math.nan
-        return self.g, self._alarm(self.g, self.threshold)
-
-
-class ThresholdTest(_Test):
-    """Alarm when |x_k| > ``threshold``."""
-
-    def __init__(self, threshold: float) -> None:
-        super().__init__()
-        self.threshold = float(threshold)
-
-    def update(self, x: float) -> tuple[float, bool]:
-        """Feed x_k; returns (|x_k|, alarm_k)."""
-        a = abs(float(x))
-        return a, self._alarm(a, self.threshold)
+def pack_detector(exp: Experiment, config: DetectorConfig | None = None
+                  ) -> tuple[F64, F64, Activation]:
+    """(dp, ds0, the controller's Psi) of the detector of ``exp`` with ``config`` (default:
+    the experiment's section)."""
+    c = config_of(exp, config)
+    m = discrete_model(exp)
+    S = residual_covariance(exp, m, c)
+    dp = np.zeros(N_DP)
+    dp[D_PHI:D_PHI + 16] = m.Phi.ravel()
+    dp[D_GAMMA:D_GAMMA + 4] = m.Gamma
+    dp[D_SINV:D_SINV + 16] = np.linalg.inv(S).ravel()
+    dp[D_WINDOW], dp[D_CHI2], dp[D_DRIFT] = c.window, c.chi2_threshold, c.cusum_drift
+    dp[D_CUSUM], dp[D_SIGMA] = c.cusum_threshold, c.sigma_threshold
+    ds = np.zeros(S_BUF + c.window)
+    ds[S_K] = -1.0
+    ds[S_FIRST:S_FIRST + 3] = -1.0
+    ctrl = exp.ismc_controller
+    act = make_activation(ctrl.psi, tuple(ctrl.rbf_centers), ctrl.rbf_width)
+    return dp, ds, act
 
 
 class DetectorStep(NamedTuple):
@@ -317,55 +389,54 @@ class DetectorStep(NamedTuple):
 
 
 class Detector:
-    """The detector of one run, stepped once per control step (module docstring).
+    """The detector of one run, stepped once per control step with :func:`detector_step`.
 
     Parameters
     ----------
     exp : the experiment (model, dt, noise and disturbance, the controller's Psi).
-    config : the tests' parameters; default :class:`DetectorConfig`.
+    config : the tests' parameters; default: the experiment's ``attack_detector`` section.
     """
 
     def __init__(self, exp: Experiment, config: DetectorConfig | None = None) -> None:
-        self.config = DetectorConfig() if config is None else config
+        self.config = config_of(exp, config)
         self.model = discrete_model(exp)
-        self.residual = ResidualGenerator(self.model,
-                                          residual_covariance(exp, self.model, self.config))
-        c = self.config
-        self.chi2 = Chi2Window(c.window, c.chi2_threshold)
-        self.cusum = Cusum(c.cusum_drift, c.cusum_threshold)
-        self.sigma = ThresholdTest(c.sigma_threshold)
-        ctrl = exp.ismc_controller
-        self.act: Activation = make_activation(ctrl.psi, tuple(ctrl.rbf_centers),
-                                               ctrl.rbf_width)
-        self._psi = np.empty(self.act.n)
-        self.k = -1
+        self.dp, self.ds, self.act = pack_detector(exp, self.config)
+        self.n = self.act.n
+        self.out = np.zeros(N_DOUT)
+        """The last step's output, in the order of :data:`DETECTOR_COLUMNS`."""
+        self._e = np.empty(4)
+        self._psi = np.empty(self.n)
+
+    @property
+    def k(self) -> int:
+        """The last step taken (-1 before the first)."""
+        return int(self.ds[S_K])
 
     @property
     def first_alarms(self) -> dict[str, int | None]:
         """First alarm step of each test of :data:`TESTS` (None: no alarm yet)."""
-        return {'chi2': self.chi2.first_alarm, 'cusum': self.cusum.first_alarm,
-                'sigma_hat': self.sigma.first_alarm}
+        return {t: (int(v) if v >= 0.0 else None)
+                for t, v in zip(TESTS, self.ds[S_FIRST:S_FIRST + 3], strict=True)}
+
+    def advance(self, y: F64, r: F64, w_hat: F64, tau_cmd: float) -> F64:
+        """Step k (the next one) with what the controller saw and sent; returns :attr:`out`.
+
+        y: the measured plant state y_k (4,); r: the reference-model state r_k (4,); w_hat:
+        the weight estimate W_hat_k (n,) used in u_k; tau_cmd: the command of step k, N. All
+        float64 arrays.
+        """
+        detector_step(y, r, w_hat, tau_cmd, self.dp, self.act.kind, self.act.centers,
+                      self.act.width, self.ds, self._e, self._psi, self.out)
+        return self.out
 
     def step(self, y: F64, r: F64, w_hat: F64, tau_cmd: float) -> DetectorStep:
-        """Advance to step k (the next one) with what the controller saw and sent.
-
-        Parameters
-        ----------
-        y : the measured plant state y_k (4,): m, rad, m/s, rad/s.
-        r : the reference-model state r_k (4,), same units.
-        w_hat : the weight estimate W_hat_k (n,) used in u_k, N.
-        tau_cmd : the command tau_cmd,k the controller sent at step k, N.
-        """
-        self.k += 1
-        y = np.asarray(y, dtype=np.float64)
-        res, z = self.residual.step(y, tau_cmd)
-        e = np.ascontiguousarray(y - np.asarray(r, dtype=np.float64))
-        psi_eval(self.act.kind, self.act.centers, self.act.width, e, self._psi)
-        sigma_hat = float(self._psi @ np.asarray(w_hat, dtype=np.float64))
-        s, a_chi2 = self.chi2.update(z)
-        g, a_cusum = self.cusum.update(z)
-        _, a_sigma = self.sigma.update(sigma_hat)
-        return DetectorStep(self.k, res, z, s, g, sigma_hat, (a_chi2, a_cusum, a_sigma))
+        """:meth:`advance`, as a :class:`DetectorStep`."""
+        o = self.advance(np.ascontiguousarray(y, dtype=np.float64),
+                         np.ascontiguousarray(r, dtype=np.float64),
+                         np.ascontiguousarray(w_hat, dtype=np.float64), float(tau_cmd))
+        return DetectorStep(self.k, o[O_R:O_R + 4].copy(), float(o[O_Z]), float(o[O_CHI2]),
+                            float(o[O_CUSUM]), float(o[O_SIGMA]),
+                            (bool(o[O_ALARM]), bool(o[O_ALARM + 1]), bool(o[O_ALARM + 2])))
 
 
 @dataclass(frozen=True)
@@ -394,20 +465,12 @@ def measured_columns(columns: Mapping[str, np.ndarray]) -> tuple[str, ...]:
     return meas if all(c in columns for c in meas) else STATE_COLUMNS
 
 
-def detect(columns: Mapping[str, np.ndarray], exp: Experiment,
-           config: DetectorConfig | None = None) -> DetectionResult:
-    """Run :class:`Detector` over a run table (column name -> (n,) array), row by row.
-
-    Reads y_k (:func:`measured_columns`), the reference ``*_ref``, ``w_hat_1 ...`` (as many as
-    the controller's Psi has features) and ``effort_cmd``.
-
-    Raises
-    ------
-    InputError
-        A column is missing or the columns differ in length.
-    """
-    n_w = make_activation(exp.ismc_controller.psi, tuple(exp.ismc_controller.rbf_centers),
-                          exp.ismc_controller.rbf_width).n
+def _inputs(columns: Mapping[str, np.ndarray], exp: Experiment
+            ) -> tuple[F64, F64, F64, F64]:
+    """(Y, R, W, tau) of a run table: y_k (:func:`measured_columns`), the reference
+    ``*_ref``, ``w_hat_1 ...`` (as many as the controller's Psi has features), ``effort_cmd``."""
+    c = exp.ismc_controller
+    n_w = make_activation(c.psi, tuple(c.rbf_centers), c.rbf_width).n
     ycols = measured_columns(columns)
     need = (*ycols, *REFERENCE_COLUMNS, 'effort_cmd', *(w_hat_name(i + 1) for i in range(n_w)))
     missing = [c for c in need if c not in columns]
@@ -420,21 +483,71 @@ def detect(columns: Mapping[str, np.ndarray], exp: Experiment,
     if bad:
         msg = f'run-table column(s) {", ".join(bad)} differ in shape from effort_cmd ({n},)'
         raise InputError(msg)
-    Y = np.column_stack([arrays[c] for c in ycols]) if n else np.empty((0, 4))
-    R = np.column_stack([arrays[c] for c in REFERENCE_COLUMNS]) if n else np.empty((0, 4))
-    W = (np.column_stack([arrays[w_hat_name(i + 1)] for i in range(n_w)]) if n
-         else np.empty((0, n_w)))
-    tau = arrays['effort_cmd']
 
-    det = Detector(exp, config)
-    res = np.empty((n, 4))
-    stats = np.empty((4, n))
-    alarms = np.zeros((3, n), dtype=bool)
-    for k in range(n):
-        s = det.step(Y[k], R[k], W[k], float(tau[k]))
-        res[k] = s.residual
-        stats[:, k] = (s.z, s.chi2, s.cusum, s.sigma_hat)
-        alarms[:, k] = s.alarms
-    return DetectionResult(res, stats[0], stats[1], stats[2], stats[3],
-                           {name: alarms[i] for i, name in enumerate(TESTS)},
-                           det.first_alarms, det.config, float(exp.dt))
+    def stack(names: tuple[str, ...] | list[str]) -> F64:
+        out = np.empty((n, len(names)))
+        for j, name in enumerate(names):
+            out[:, j] = arrays[name]
+        return out
+
+    return (stack(ycols), stack(REFERENCE_COLUMNS),
+            stack([w_hat_name(i + 1) for i in range(n_w)]),
+            np.ascontiguousarray(arrays['effort_cmd']))
+
+
+def detector_columns(columns: Mapping[str, np.ndarray], exp: Experiment,
+                     config: DetectorConfig | None = None) -> dict[str, F64]:
+    """The detector's run-table columns (:data:`DETECTOR_COLUMNS` -> (n,)) of a run table,
+    by :func:`detector_run`: what the ``attack_detector`` node publishes, step by step.
+
+    Raises
+    ------
+    InputError
+        A column is missing or the columns differ in length.
+    """
+    Y, R, W, tau = _inputs(columns, exp)
+    dp, ds, act = pack_detector(exp, config)
+    out = np.empty((Y.shape[0], N_DOUT))
+    detector_run(Y, R, W, tau, dp, act.kind, act.centers, act.width, ds, out)
+    return {name: np.ascontiguousarray(out[:, j]) for j, name in enumerate(DETECTOR_COLUMNS)}
+
+
+def _result(cols: Mapping[str, np.ndarray], config: DetectorConfig, dt: float
+            ) -> DetectionResult:
+    alarms = {t: np.asarray(cols[f'alarm_{t}'], dtype=np.float64) > 0.5 for t in TESTS}  # NaN: no
+    first = {t: (int(np.argmax(a)) if a.any() else None) for t, a in alarms.items()}
+    res = np.column_stack([np.asarray(cols[c], dtype=np.float64) for c in DETECTOR_COLUMNS[:4]])
+    z, chi2, cusum, sigma_hat = (np.asarray(cols[c], dtype=np.float64)
+                                 for c in DETECTOR_COLUMNS[4:8])
+    return DetectionResult(res, z, chi2, cusum, sigma_hat, alarms, first, config, dt)
+
+
+def detect(columns: Mapping[str, np.ndarray], exp: Experiment,
+           config: DetectorConfig | None = None) -> DetectionResult:
+    """The detector over a run table (column name -> (n,) array), recomputed from its inputs
+    (:func:`detector_columns`): y_k, ``*_ref``, ``w_hat_*`` and ``effort_cmd``.
+
+    Raises
+    ------
+    InputError
+        A column is missing or the columns differ in length.
+    """
+    config = config_of(exp, config)
+    return _result(detector_columns(columns, exp, config), config, float(exp.dt))
+
+
+def recorded_detection(columns: Mapping[str, np.ndarray], exp: Experiment) -> DetectionResult:
+    """The detection a run table holds in its detector columns (what the node published, for
+    a table read from a bag), with the experiment's configuration; NaN columns (a run without
+    the detector) give NaN statistics and no alarm.
+
+    Raises
+    ------
+    InputError
+        The table has no detector columns.
+    """
+    missing = [c for c in DETECTOR_COLUMNS if c not in columns]
+    if missing:
+        msg = f'run table lacks the detector column(s) {", ".join(missing)}'
+        raise InputError(msg)
+    return _result(columns, DetectorConfig.of(exp), float(exp.dt))

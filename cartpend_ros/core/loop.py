@@ -49,6 +49,7 @@ from cartpend_ros.core.columns import (
     COL_STATE,
     COL_T,
     COL_W_HAT,
+    DETECTOR_COLUMNS,
     EXTRA_ATTACK_ACTIVE,
     EXTRA_DELTA_R_HAT,
     EXTRA_EFFORT_APPLIED,
@@ -60,6 +61,7 @@ from cartpend_ros.core.columns import (
     EXTRA_TAU_2,
     EXTRA_TAU_3,
     N_EXTRA,
+    loop_columns,
     table_columns,
 )
 from cartpend_ros.core.eigen import jacobi_scratch_size
@@ -455,17 +457,33 @@ def batch_groups(exps: Sequence[Experiment], duration: float | None = None) -> l
 
 
 def _columns_selection(n: int, record: Sequence[str] | None
-                       ) -> tuple[list[str], NDArray[np.int64]]:
-    names = list(table_columns(n))
-    if record is None:
-        return names, np.arange(len(names), dtype=np.int64)
-    idx = []
-    for c in record:
-        if c not in names:
+                       ) -> tuple[list[str], NDArray[np.int64], list[str], list[str]]:
+    """(the loop's columns to keep, their positions in its rows, the detector's columns to
+    compute afterwards, the table's columns in order)."""
+    loop = list(loop_columns(n))
+    wanted = list(table_columns(n)) if record is None else list(record)
+    for c in wanted:
+        if c not in loop and c not in DETECTOR_COLUMNS:
             from cartpend_ros.core.errors import InputError
             raise InputError(f'unknown run-table column {c!r}')
-        idx.append(names.index(c))
-    return list(record), np.array(idx, dtype=np.int64)
+    det = [c for c in wanted if c in DETECTOR_COLUMNS]
+    names = [c for c in wanted if c in loop]
+    if det:  # the detector's inputs (core/detection.py), kept until it has run
+        from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, weight_columns
+        need = (*(f'{c}_meas' for c in STATE_COLUMNS), *REFERENCE_COLUMNS, 'effort_cmd',
+                *weight_columns(n))
+        names += [c for c in need if c not in names]
+    return names, np.array([loop.index(c) for c in names], dtype=np.int64), det, wanted
+
+
+def _with_detector(exp: Experiment, cols: dict[str, F64], det: list[str], wanted: list[str]
+                   ) -> dict[str, F64]:
+    """The table of ``wanted`` columns: the loop's, and the detector's computed from them
+    (it only observes: the same as in the loop, and the loop's kernel stays its own)."""
+    if det:
+        from cartpend_ros.core.detection import detector_columns
+        cols = {**cols, **detector_columns(cols, exp)}
+    return {c: cols[c] for c in wanted}
 
 
 def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
@@ -497,7 +515,7 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
     for members in _groups(exps, duration):
         first = members[0][1]
         n_steps = first.group[0]
-        names, sel = _columns_selection(first.n, record)
+        names, sel, det, wanted = _columns_selection(first.n, record)
         lam = ('lambda_min_M' in names) if with_lambda is None else with_lambda
         out = np.empty((len(members), n_steps, len(sel)))
         failed = np.full(len(members), -1, dtype=np.int64)
@@ -518,7 +536,8 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
                   failed, stream, k_settle, st['wref'], st['eta'], acc, st['hp'], st['hs'],
                   st['ns'], LANES)
         for b, (i, prep) in enumerate(members):
-            cols = {name: out[b, :, j] for j, name in enumerate(names)}
+            cols = _with_detector(prep.exp, {name: out[b, :, j] for j, name in enumerate(names)},
+                                  det, wanted)
             f = int(failed[b])
             msg = (f'non-finite values at step {f} (t = {f * prep.exp.dt_ns / 1e9:g} s)'
                    if f >= 0 else '')

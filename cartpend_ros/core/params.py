@@ -6,7 +6,8 @@ the README's parameter table from these declarations, so a parameter is declared
 
 Parameter names in experiment files are the dotted paths of these fields: shared values live
 under ``/**`` (``dt``, ``robot.m_c``, ``reference.type`` ...), node values under their node name
-(``plant.model``, ``ismc_controller.C``, ``fdi_attacker.attack.type``, ``recorder.chunk_size``).
+(``plant.model``, ``ismc_controller.C``, ``fdi_attacker.attack.type``,
+``attack_detector.window``, ``recorder.chunk_size``).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any
 
 from cartpend_ros.core.topology import COMMAND_INTERFACES, EFFORT, EFFORT_CMD
 
-NODE_NAMES = ('plant', 'ismc_controller', 'fdi_attacker', 'recorder')
+NODE_NAMES = ('plant', 'ismc_controller', 'fdi_attacker', 'attack_detector', 'recorder')
 
 # The names of each choice that selects a formula of the compiled core: declared here, where the
 # schema reads them; the core numbers them in this order (``ATTACK_CODES``, ``REF_CODES`` ...).
@@ -264,6 +265,33 @@ class AttackerParams:
 
 
 @dataclass(frozen=True)
+class DetectorParams:
+    """The attack_detector node: tests on what the controller sees and sends (issue 15,
+    :mod:`cartpend_ros.core.detection`). It only observes: nothing here changes the loop."""
+
+    enabled: bool = param(True, doc='run the attack_detector node in the graph (cartpend run '
+                          '--no-detector: false, and recorded so); the offline run table has '
+                          'the detector columns either way')
+    window: int = param(50, doc='chi2: window N of the sum of z, control periods', lo=1,
+                        hi=100000)
+    chi2_threshold: float = param(310.0, doc='chi2: alarm when the window sum of z exceeds it '
+                                  '(the chi-square quantile of 4 N = 200 degrees of freedom at '
+                                  '1 - 1e-6 is 309.8, were the residual white Gaussian of '
+                                  'covariance Sigma; to be calibrated)', lo=0.0, lo_open=True)
+    cusum_drift: float = param(8.0, doc='cusum: drift subtracted from z each step (z has mean 4 '
+                               'for a white Gaussian residual of covariance Sigma)', lo=0.0)
+    cusum_threshold: float = param(50.0, doc='cusum: alarm when g exceeds it', lo=0.0,
+                                   lo_open=True)
+    sigma_threshold: float = param(0.3, unit='N', doc='alarm when |sigma_hat| = |Psi(e) W_hat| '
+                                   'exceeds it (above the 0.28 N peak of the attack-free '
+                                   'paper.yaml run)', lo=0.0, lo_open=True)
+    floor: tuple[float, ...] = param((1e-9, 1e-9, 1e-6, 1e-6), unit='m, rad, m/s, rad/s',
+                                     doc='standard deviation of the unmodelled part of the '
+                                     'residual, per channel, added to its covariance Sigma '
+                                     '(docs/metrics.md)', lo=0.0, length=4)
+
+
+@dataclass(frozen=True)
 class RecorderParams:
     """The recorder node."""
 
@@ -277,7 +305,7 @@ class Experiment:
     """One experiment: the shared settings and each node's own.
 
     Shared values (``/**``) are the fields up to ``reference``; ``plant``, ``ismc_controller``,
-    ``fdi_attacker`` and ``recorder`` are the node sections.
+    ``fdi_attacker``, ``attack_detector`` and ``recorder`` are the node sections.
     """
 
     dt: float = param(0.001, unit='s', doc='control period; a whole number of nanoseconds',
@@ -301,6 +329,7 @@ class Experiment:
     plant: PlantParams = field(default_factory=PlantParams)
     ismc_controller: ControllerParams = field(default_factory=ControllerParams)
     fdi_attacker: AttackerParams = field(default_factory=AttackerParams)
+    attack_detector: DetectorParams = field(default_factory=DetectorParams)
     recorder: RecorderParams = field(default_factory=RecorderParams)
     name: str = field(default='experiment', metadata={'internal': True})
 

@@ -18,7 +18,9 @@ the values; the label ``w_hat_*`` stands for ``w_hat_1 ... w_hat_n`` (n weights)
 
 Leaving a node out: a node with a ``bypass`` (the attacker) can be absent; its upstream
 publisher is then remapped from the bypass's first topic to its second (``effort_cmd:=effort``),
-and the run-table columns of the first topic are read from the second.
+its other subscribers listen there (the attack detector), and the run-table columns of the
+first topic are read from the second. The attack detector and the recorder, which only
+observe, can be absent too (the detector's columns are then NaN).
 
 Seats for outside nodes: a node with a ``contract`` (the controller, the attacker) can be
 *external*, its seat taken by a process that is not ours and speaks no handshake. Its presence is
@@ -180,13 +182,14 @@ class Node:
 
 
 # -- the topics ------------------------------------------------------------------------------
-_GRAPH_NODES = ('recorder', 'fdi_attacker', 'ismc_controller', 'plant')  # every process
+_GRAPH_NODES = ('recorder', 'attack_detector', 'fdi_attacker', 'ismc_controller',
+                'plant')  # every process
 _JS = Layout(JOINTS, 2, 2, 2)
 _CMD = Layout((CART_JOINT,), 0, 0, 1)
 
 JOINT_STATES = Topic(
     '/joint_states', JOINT_STATE, DATA_QOS, ('plant',),
-    ('ismc_controller', 'fdi_attacker', 'recorder'), 'step',
+    ('ismc_controller', 'fdi_attacker', 'attack_detector', 'recorder'), 'step',
     'the measured state y_k (plant.sensor_noise, sensor_resolution; the true x_k by default): '
     'position [x, θ], velocity [ẋ, θ̇], effort [force applied over the previous step, 0]',
     _JS, (Column('x_meas', 'position', CART_JOINT),
@@ -196,14 +199,14 @@ JOINT_STATES = Topic(
 CLOCK_TOPIC = Topic('/clock', CLOCK, DATA_QOS, ('plant',), ('recorder',), 'step',
                     'simulation time t_k')
 REFERENCE = Topic(
-    '/reference', JOINT_STATE, DATA_QOS, ('ismc_controller',), ('fdi_attacker', 'recorder'),
-    'step', 'position [x_d, θ_d], velocity [ẋ_d, θ̇_d], effort [T(t_k), 0]', _JS,
+    '/reference', JOINT_STATE, DATA_QOS, ('ismc_controller',),
+    ('fdi_attacker', 'attack_detector', 'recorder'), 'step', 'position [x_d, θ_d], velocity [ẋ_d, θ̇_d], effort [T(t_k), 0]', _JS,
     (Column('x_ref', 'position', CART_JOINT), Column('theta_ref', 'position', PENDULUM_JOINT),
      Column('x_dot_ref', 'velocity', CART_JOINT),
      Column('theta_dot_ref', 'velocity', PENDULUM_JOINT),
      Column('reference_input', 'effort', CART_JOINT)), standin='plant')
 EFFORT_CMD = Topic('/effort_cmd', JOINT_STATE, DATA_QOS, ('ismc_controller',),
-                   ('fdi_attacker', 'recorder'), 'step', 'effort [τ_cmd,k], N', _CMD,
+                   ('fdi_attacker', 'attack_detector', 'recorder'), 'step', 'effort [τ_cmd,k], N', _CMD,
                    (Column('effort_cmd', 'effort', CART_JOINT),))
 EFFORT = Topic('/effort', JOINT_STATE, DATA_QOS, ('fdi_attacker',), ('plant', 'recorder'),
                'step', 'effort [τ̃_k = τ_cmd,k + σ_k], N', _CMD,
@@ -224,7 +227,8 @@ ATTACK_SIGNAL = Topic(
     (Column('attack', 'position', 'sigma'), Column('attack_active', 'position', 'active')),
     absent=0.0)
 ISMC_STATE = Topic(
-    '/ismc/state', JOINT_STATE, DATA_QOS, ('ismc_controller',), ('recorder',), 'step',
+    '/ismc/state', JOINT_STATE, DATA_QOS, ('ismc_controller',),
+    ('attack_detector', 'recorder'), 'step',
     'S_k, Ŵ_k, δ̂_r, λ_min(M_k) and the three terms of u_k (25)',
     Layout(('S', W_HAT, 'delta_r_hat', 'lambda_min_M', 'tau_1', 'tau_2', 'tau_3'), 7,
            labelled=True),
@@ -233,6 +237,24 @@ ISMC_STATE = Topic(
      Column('lambda_min_M', 'position', 'lambda_min_M'),
      Column('tau_1', 'position', 'tau_1'), Column('tau_2', 'position', 'tau_2'),
      Column('tau_3', 'position', 'tau_3')))
+DETECTOR_RESIDUAL = Topic(
+    '/detector/residual', JOINT_STATE, DATA_QOS, ('attack_detector',), ('recorder',), 'step',
+    'from what the controller saw and sent: the residual r_k = y_k − (Φ y_(k−1) + Γ '
+    'τ_cmd,(k−1)), z_k = r_kᵀ Σ⁻¹ r_k, the χ² window sum, the CUSUM g_k, σ̂_k = Ψ(e_k) Ŵ_k (N)',
+    Layout(('r_x', 'r_theta', 'r_x_dot', 'r_theta_dot', 'z', 'chi2', 'cusum', 'sigma_hat'), 8,
+           labelled=True),
+    (Column('residual_x', 'position', 'r_x'), Column('residual_theta', 'position', 'r_theta'),
+     Column('residual_x_dot', 'position', 'r_x_dot'),
+     Column('residual_theta_dot', 'position', 'r_theta_dot'),
+     Column('detector_z', 'position', 'z'), Column('detector_chi2', 'position', 'chi2'),
+     Column('detector_cusum', 'position', 'cusum'),
+     Column('sigma_hat', 'position', 'sigma_hat')))
+DETECTOR_ALARM = Topic(
+    '/detector/alarm', JOINT_STATE, DATA_QOS, ('attack_detector',), ('recorder',), 'step',
+    'each test\'s alarm at step k: 1 (alarm) or 0', Layout(('chi2', 'cusum', 'sigma_hat'), 3,
+                                                          labelled=True),
+    (Column('alarm_chi2', 'position', 'chi2'), Column('alarm_cusum', 'position', 'cusum'),
+     Column('alarm_sigma_hat', 'position', 'sigma_hat')))
 PLANT_STATUS = Topic(
     '/plant/status', JOINT_STATE, STATUS_QOS, ('plant',), ('recorder', 'cartpend_supervisor'),
     'status', 'every 1000 steps in lockstep and at least every second while the plant '
@@ -249,8 +271,8 @@ PROGRESS = Topic('/recorder/progress', INT64_ARRAY, LATCHED_QOS, ('recorder',), 
                  'run\'s identity)')
 
 TOPICS: tuple[Topic, ...] = (JOINT_STATES, CLOCK_TOPIC, REFERENCE, EFFORT_CMD, EFFORT,
-                             PLANT_STATE, ATTACK_SIGNAL, ISMC_STATE, PLANT_STATUS, EXPERIMENT,
-                             READY, PROGRESS)
+                             PLANT_STATE, ATTACK_SIGNAL, ISMC_STATE, DETECTOR_RESIDUAL,
+                             DETECTOR_ALARM, PLANT_STATUS, EXPERIMENT, READY, PROGRESS)
 """Every topic, in the order of the README's table and of a batch's ties in the bag."""
 # -- the seats -------------------------------------------------------------------------------
 PLANT = Node('plant', 'plant', 'plant', 'plant', 'critical',
@@ -261,12 +283,15 @@ CONTROLLER = Node('ismc_controller', 'controller', 'ismc_controller', 'controlle
 ATTACKER = Node('fdi_attacker', 'attacker', 'fdi_attacker', 'attacker', 'critical',
                 'man in the middle on the effort path', optional=True,
                 bypass=(EFFORT_CMD.name, EFFORT.name), contract=(EFFORT_CMD.name, EFFORT.name))
+DETECTOR = Node('attack_detector', 'detector', 'attack_detector', 'detector', 'background',
+                'residual tests on what the controller sees and sends (χ², CUSUM, |σ̂|); '
+                'observes only', optional=True)
 RECORDER = Node('recorder', 'recorder', 'recorder', 'recorder', 'background',
                 'records every topic of the graph to an MCAP rosbag2 bag', optional=True)
 SUPERVISOR = Node('cartpend_supervisor', 'supervisor', None, None, 'none',
                   "`cartpend run`'s status listener", optional=True)
 
-NODES: tuple[Node, ...] = (RECORDER, ATTACKER, CONTROLLER, PLANT, SUPERVISOR)
+NODES: tuple[Node, ...] = (RECORDER, DETECTOR, ATTACKER, CONTROLLER, PLANT, SUPERVISOR)
 """Every seat, in start order (the time master last: it waits for the others)."""
 PROCESS_NODES = tuple(n for n in NODES if n.executable is not None)
 """The seats that are processes of their own (the executables), in start order."""
@@ -321,13 +346,17 @@ class Graph:
 
     @classmethod
     def of(cls, *, attacker: bool = True, recorder: bool = True,
-           supervised: bool = True, external: Iterable[str] = ()) -> Graph:
-        """The graph with or without the attacker, the recorder and the supervisor; the seats
-        named in ``external`` taken by outside nodes."""
+           supervised: bool = True, external: Iterable[str] = (),
+           detector: bool | None = None) -> Graph:
+        """The graph with or without the attacker, the recorder, the supervisor and the attack
+        detector (default: with it unless a seat is external: an outside controller need not
+        publish the state it reads); the seats named in ``external`` taken by outside nodes."""
+        external = frozenset(external)
+        if detector is None:
+            detector = not external
         left_out = {ATTACKER.name: attacker, RECORDER.name: recorder,
-                    SUPERVISOR.name: supervised}
-        return cls(frozenset(n.name for n in NODES if left_out.get(n.name, True)),
-                   frozenset(external))
+                    SUPERVISOR.name: supervised, DETECTOR.name: detector}
+        return cls(frozenset(n.name for n in NODES if left_out.get(n.name, True)), external)
 
     @classmethod
     def from_recorded(cls, topics: Iterable[str]) -> Graph:
@@ -394,6 +423,12 @@ class Graph:
         """Where a publisher declared on ``name`` publishes in this graph."""
         return self.remaps.get(name, name)
 
+    def subscribes_on(self, name: str) -> str:
+        """Where a subscriber of declared topic ``name`` listens in this graph: the topic its
+        publishers use (the attack detector hears the controller's command on ``/effort``
+        when the attacker is left out; the recorder records it there once)."""
+        return self.resolve(name)
+
     def remap_args(self, node_name: str) -> list[str]:
         """ROS arguments (``-r from:=to``) that node ``node_name`` needs in this graph."""
         out: list[str] = []
@@ -408,9 +443,13 @@ class Graph:
                 if self.resolve(t.name) == name]
 
     def subscribers(self, name: str) -> list[str]:
-        """Present nodes that subscribe to topic ``name`` (an outside one: by contract)."""
-        return [s for t in TOPICS if t.name == name for s in t.subscribers
-                if self._in_seat(s, name)]
+        """Present nodes that subscribe to topic ``name`` (an outside one: by contract),
+        including those of a declared topic remapped onto it (:meth:`subscribes_on`)."""
+        out: list[str] = []
+        for t in TOPICS:
+            if self.subscribes_on(t.name) == name:
+                out += [s for s in t.subscribers if self._in_seat(s, name) and s not in out]
+        return out
 
     def expected_subscribers(self, name: str) -> int:
         """Subscriptions a publisher on ``name`` must see before step 0 (0: no check)."""

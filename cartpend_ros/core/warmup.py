@@ -5,8 +5,8 @@
 ``make setup`` runs it, so that neither the first ``make run`` nor the nodes started by hand
 nor the first ``cartpend sim`` compile. It calls each compiled entry point once, on short
 experiments: the closed loop (:func:`~cartpend_ros.core.loop.simulate`, one lane) and its
-batch (several lanes, every control law), and the per-node steppers of
-:mod:`cartpend_ros.core.runtime`.
+batch (several lanes, every control law), the per-node steppers of
+:mod:`cartpend_ros.core.runtime` and the attack detector's step.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from cartpend_ros.core.params import Experiment
 
 def warm_cache() -> float:
     """Compile (or load) every kernel; returns the wall time it took, in s."""
+    from cartpend_ros.core.detection import Detector
     from cartpend_ros.core.loop import simulate, simulate_batch
     from cartpend_ros.core.params import CONTROLS
     from cartpend_ros.core.runtime import AttackerRuntime, ControllerRuntime, PlantSim
@@ -36,6 +37,7 @@ def warm_cache() -> float:
     ControllerRuntime(base).step(0, 0.0, e0)
     AttackerRuntime(base, 1).step(0, np.zeros(4), np.zeros(4), 0.0)
     PlantSim(base, 1).advance(0, 0.0, 0.0)
+    Detector(base).advance(e0, np.zeros(4), np.zeros(4), 0.0)
     return time.perf_counter() - t0
 
 

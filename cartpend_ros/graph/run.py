@@ -125,8 +125,12 @@ def _progress(n: int, dt: float, tty: bool, quiet: bool) -> Progress:
 
 
 def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True,
-                         external: Sequence[str] = (), quiet: bool = False) -> GraphRun:
+                         external: Sequence[str] = (), quiet: bool = False,
+                         detector: bool | None = None) -> GraphRun:
     """Run ``exp`` through the real graph into ``rundir`` (which holds ``config.yaml``).
+
+    ``detector``: run the attack detector (default: ``exp.attack_detector.enabled``, and not
+    with outside seats, which need not publish the controller's state it reads).
 
     ``external``: seats left to outside nodes (``ismc_controller``, ``fdi_attacker``): the rest
     is started, the run's domain and each seat's contract printed, and the run waits (without
@@ -136,7 +140,7 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
     closed and readable).
     """
     from cartpend_ros.experiment import dump_experiment
-    from cartpend_ros.nodes.common import EXTERNAL, SUPERVISOR_PID
+    from cartpend_ros.nodes.common import DETECTOR, EXTERNAL, SUPERVISOR_PID
 
     config = rundir / 'config.yaml'
     if not config.exists():
@@ -144,10 +148,15 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
     bag, logs = rundir / 'bag', rundir / 'logs'
     run_id = new_run_id()
     profile = write_profile(logs)
-    graph = Graph.of(attacker=attacker, recorder=True, supervised=True, external=external)
+    if detector is None:
+        detector = exp.attack_detector.enabled and not external
+    detector = bool(detector)
+    graph = Graph.of(attacker=attacker, recorder=True, supervised=True, external=external,
+                     detector=detector)
     runtime = write_runtime_params(logs / RUNTIME_PARAMS, {
         '/**': {'graph.attacker': attacker, 'graph.name': exp.name, 'graph.supervised': True,
-                'graph.run_id': run_id, EXTERNAL: ','.join(sorted(graph.external))},
+                'graph.run_id': run_id, EXTERNAL: ','.join(sorted(graph.external)),
+                DETECTOR: detector},
         topology.RECORDER.name: {'output': str(bag)},  # node-specific: beats the experiment
     })
     lease = allocate_domain()
@@ -308,8 +317,8 @@ def _stop_all(procs: dict[str, NodeProcess]) -> None:
 
 # -- the command -------------------------------------------------------------------------------
 def run_graph(args: Any) -> int:
-    """``cartpend run CONFIG [--duration S] [--mode M] [--external NODE ...] [--set ...]
-    [--out DIR]``.
+    """``cartpend run CONFIG [--duration S] [--mode M] [--no-attacker] [--no-detector]
+    [--external NODE ...] [--set ...] [--out DIR]``.
 
     Unlike ``sim``, ``analyze`` and ``compare``, the run directory is written in place while
     the graph runs, so that its logs and bag can be followed; bad input is refused before it
@@ -330,12 +339,15 @@ def run_graph(args: Any) -> int:
     if not attacker and topology.ATTACKER.name in external:
         msg = f'--external {topology.ATTACKER.name} and --no-attacker: the seat is left out'
         raise InputError(msg)
+    detector = (exp.attack_detector.enabled and not external
+                and not getattr(args, 'no_detector', False))
     rundir = new_run_dir(args.out, exp.name)
     print(f'run directory: {rundir}', file=sys.stderr)
     if notice := compile_notice():
         print(f'{notice} (each node, before the graph starts)', file=sys.stderr, flush=True)
     try:
-        res = run_experiment_graph(exp, rundir, attacker=attacker, external=external)
+        res = run_experiment_graph(exp, rundir, attacker=attacker, external=external,
+                                   detector=detector)
     except Interrupted as exc:
         for s in SignalGuard.SIGNALS:  # the graph is down: more Ctrl-C only cut the message
             signal.signal(s, signal.SIG_IGN)

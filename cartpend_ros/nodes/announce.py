@@ -7,8 +7,9 @@ values and its own, after its parameters files, its ``-p`` values and the runtim
 (before it opens the bag) compare every node's shared values with their own and stop on a
 disagreement, naming the nodes and the values; the recorder writes into the bag's
 ``/experiment`` the experiment the nodes announced — each node's section as that node runs it,
-and ``attack.type: none`` when no attacker is in the graph — so that the bag, the run
-directory's ``config.yaml`` and ``cartpend sim <run>/config.yaml`` describe what ran.
+``attack.type: none`` when no attacker is in the graph and ``attack_detector.enabled: false``
+when no detector is — so that the bag, the run directory's ``config.yaml`` and ``cartpend sim
+<run>/config.yaml`` describe what ran.
 
 A node that finds a disagreement announces its own values once more, its token marked ``!``
 (a refusal, not readiness), before it exits 2: so every node of the run learns of it and stops,
@@ -109,7 +110,8 @@ def disagreement_error(node: str, exp: Experiment, announced: Mapping[str, Annou
 def recorded_experiment(exp: Experiment, announced: Mapping[str, Announcement],
                         graph: Graph) -> Experiment:
     """The experiment that ran: ``exp`` (the recorder's reading) with each announcing node's
-    section as it announced it, and no attack when the graph has no attacker."""
+    section as it announced it, no attack when the graph has no attacker, and the detector
+    disabled when it has none."""
     from cartpend_ros.experiment import SHARED, experiment_from_dict, parameter_specs, to_flat
 
     flat = to_flat(exp)
@@ -121,6 +123,8 @@ def recorded_experiment(exp: Experiment, announced: Mapping[str, Announcement],
                 flat[name] = value
     if not graph.has(topology.ATTACKER.name):
         flat['fdi_attacker.attack.type'] = 'none'
+    if not graph.has(topology.DETECTOR.name):
+        flat['attack_detector.enabled'] = False
     return experiment_from_dict(flat, name=exp.name)
 
 
@@ -154,6 +158,9 @@ def waiting_hint(missing: Sequence[str]) -> str:
         if name == topology.ATTACKER.name:
             fixes.append(f'start {name}, or run without it: -p graph.attacker:=false on every '
                          'node and -r effort_cmd:=effort on the controller')
+        elif name == topology.DETECTOR.name:
+            fixes.append(f'start {name}, or run without it: -p graph.detector:=false on every '
+                         'node')
         elif name == topology.RECORDER.name:
             fixes.append(f'start {name}, or run without it: -p graph.recorder:=false on every '
                          'node')

@@ -9,8 +9,9 @@ announces its name and the values it runs on ``/graph/ready`` (transient-local; 
 
 Runtime parameters that are not part of the experiment: ``graph.attacker`` (bool, default true;
 false when the controller publishes ``/effort`` itself) and ``graph.recorder`` (bool, default
-true), ``graph.name`` (the experiment's name, for the bag's metadata), ``graph.supervised``
-(bool, default false; true when the graph script follows ``/plant/status``, which the plant
+true), ``graph.detector`` (bool, default the experiment's ``attack_detector.enabled`` when no
+seat is external: the attack detector is in the graph), ``graph.name`` (the experiment's name,
+for the bag's metadata), ``graph.supervised`` (bool, default false; true when the graph script follows ``/plant/status``, which the plant
 then waits for as well), ``graph.run_id`` (int, default 0: none; the run's identity, stamped
 into ``/plant/status`` and ``/graph/ready``: a node acts only on control messages of its own run)
 and ``graph.supervisor_pid`` (int, default 0: none; the node ends when that process, its
@@ -70,8 +71,10 @@ SUPERVISOR_PID = 'graph.supervisor_pid'
 RUN_ID = 'graph.run_id'
 EXTERNAL = 'graph.external'
 KEEP_SPINNING = 'graph.keep_spinning'
+DETECTOR = 'graph.detector'
 RUNTIME_PARAMETERS = ('use_sim_time', 'graph.attacker', 'graph.recorder', 'graph.name',
-                      'graph.supervised', RUN_ID, SUPERVISOR_PID, EXTERNAL, KEEP_SPINNING)
+                      'graph.supervised', RUN_ID, SUPERVISOR_PID, EXTERNAL, KEEP_SPINNING,
+                      DETECTOR)
 RUNTIME_HEADER = '# cartpend_ros: runtime parameters of a graph run (not an experiment)'
 PARENT_CHECK_S = 0.5  # how often a supervised node checks that its supervisor still lives
 # Lockstep flow control: wall s without /recorder/progress while the plant is held back.
@@ -195,11 +198,15 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         self.supervisor_pid = int(self._runtime(SUPERVISOR_PID, 0))
         self.keep_spinning = bool(self._runtime(KEEP_SPINNING, False))
         self.states_heard = 0  # /joint_states samples taken (ends a node started by hand)
+        self.exp = self._load_experiment(node_name, argv)
+        outside = external_seats(str(self._runtime(EXTERNAL, '')))
+        detector = self._runtime(DETECTOR, None)
         self.graph = Graph.of(attacker=bool(self._runtime('graph.attacker', True)),
                               recorder=bool(self._runtime('graph.recorder', True)),
                               supervised=bool(self._runtime('graph.supervised', False)),
-                              external=external_seats(str(self._runtime(EXTERNAL, ''))))
-        self.exp = self._load_experiment(node_name, argv)
+                              external=outside,
+                              detector=(self.exp.attack_detector.enabled and not outside)
+                              if detector is None else bool(detector))
         self.n_steps = self.exp.n_steps()
         self._ready_checks: list[tuple[str, Callable[[], int], int]] = []
         self._ready_pub = self.create_publisher(String, topology.READY.name,
