@@ -34,9 +34,9 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 NODES = {'plant': 'plant', 'ismc_controller': 'controller', 'fdi_attacker': 'attacker',
-         'recorder': 'recorder'}
+         'attack_detector': 'detector', 'recorder': 'recorder'}
 PER_STEP = ('/joint_states', '/clock', '/reference', '/effort_cmd', '/effort',
-            '/attack/signal', '/ismc/state')
+            '/attack/signal', '/ismc/state', '/detector/residual', '/detector/alarm')
 
 
 def node_pids(config: Path) -> dict[str, int]:

@@ -215,7 +215,7 @@ NODE_CASES = {
 
 
 NODE_RUNS = [('plant', c) for c in sorted(NODE_CASES)] + [
-    (n, c) for n in ('ismc_controller', 'fdi_attacker', 'recorder')
+    (n, c) for n in ('ismc_controller', 'fdi_attacker', 'attack_detector', 'recorder')
     for c in ('unknown-name', 'python-tag')]
 
 

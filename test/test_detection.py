@@ -377,3 +377,27 @@ def test_the_run_table_has_the_detector_columns_of_its_own_inputs() -> None:
     assert np.array_equal(part.columns['detector_cusum'], res.columns['detector_cusum'])
     own = detector_columns(res.columns, exp)
     assert all(np.array_equal(own[c], res.columns[c]) for c in DETECTOR_COLUMNS)
+
+
+@pytest.mark.parametrize(('where', 'culprit'), [
+    ('--set', 'attack_detector.window'), ('file', 'attack_detector.cusum_drift'),
+    ('--set-floor', 'attack_detector.floor')])
+def test_a_bad_detector_parameter_exits_2_with_one_line_and_writes_nothing(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], where: str, culprit: str) -> None:
+    from cartpend_ros import cli
+
+    out = tmp_path / 'out'
+    config = str(PAPER)
+    extra: list[str] = []
+    if where == '--set':
+        extra = ['--set', 'attack_detector.window=0']
+    elif where == '--set-floor':
+        extra = ['--set', 'attack_detector.floor=[1.0e-9, 1.0e-9, 1.0e-6]']
+    else:
+        bad = tmp_path / 'bad.yaml'
+        bad.write_text(PAPER.read_text().replace('cusum_drift: 8.0', 'cusum_drift: -1.0'))
+        config = str(bad)
+    assert cli.main(['sim', config, '--duration', '0.01', '--out', str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('error: ') and culprit in err[0], err
+    assert not out.exists()

@@ -25,9 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'paper.yaml'
 CLI = [sys.executable, '-m', 'cartpend_ros.cli']
 NODE_MODULES = {'plant': 'plant', 'ismc_controller': 'controller', 'fdi_attacker': 'attacker',
-                'recorder': 'recorder'}
+                'attack_detector': 'detector', 'recorder': 'recorder'}
 PER_STEP = ('/joint_states', '/clock', '/reference', '/effort_cmd', '/effort',
-            '/attack/signal', '/ismc/state')
+            '/attack/signal', '/ismc/state', '/detector/residual', '/detector/alarm')
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -195,7 +195,8 @@ def assert_no_leftovers(rundir: Path) -> None:
 
 
 # -- SIGKILL of a node -------------------------------------------------------------------------
-@pytest.mark.parametrize('node', ['ismc_controller', 'fdi_attacker', 'recorder', 'plant'])
+@pytest.mark.parametrize('node', ['ismc_controller', 'fdi_attacker', 'attack_detector',
+                                  'recorder', 'plant'])
 def test_sigkill_node_stops_the_run(tmp_path: Path, node: str) -> None:
     rundir = tmp_path / 'run'
     proc = start_run(rundir)

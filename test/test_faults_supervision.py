@@ -66,7 +66,8 @@ def test_nodes_end_with_their_supervisor_and_hold_the_lease_until_then(tmp_path:
     proc = start_run(rundir, duration=30.0)
     wait_running(rundir)
     pids = run_pids(rundir)
-    assert set(pids) == {'plant', 'ismc_controller', 'fdi_attacker', 'recorder'}
+    assert set(pids) == {'plant', 'ismc_controller', 'fdi_attacker', 'attack_detector',
+                         'recorder'}
     domain = _domain_of(pids['plant'])
     # a stopped controller outlives the supervisor for a while: the lease must live with it
     signal_node(rundir, 'ismc_controller', signal.SIGSTOP)

@@ -159,3 +159,17 @@ def test_the_recorded_experiment_is_what_each_node_ran() -> None:
     got = recorded_experiment(rec, announced, Graph.of(attacker=False, supervised=False))
     assert got.fdi_attacker.attack.type == 'none'
     assert got.ismc_controller.c2 == 2.5
+
+
+def test_the_recorded_experiment_says_whether_the_detector_ran() -> None:
+    rec = experiment_from_ros_args('recorder', args())
+    det = experiment_from_ros_args('attack_detector', args('-p', 'window:=9'))
+    assert det.attack_detector.window == 9 and rec.attack_detector.window == 50
+    announced = {'attack_detector': node_parameters(det, 'attack_detector')}
+    got = recorded_experiment(rec, announced, Graph.of(supervised=False))
+    assert got.attack_detector.window == 9 and got.attack_detector.enabled
+    # no detector in the graph (cartpend run --no-detector): recorded as disabled
+    got = recorded_experiment(rec, {}, Graph.of(supervised=False, detector=False))
+    assert got.attack_detector.enabled is False
+    with pytest.raises(ConfigError, match=r'attack_detector\.window: expected an integer'):
+        experiment_from_ros_args('attack_detector', args('-p', 'window:=0'))
