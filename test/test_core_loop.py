@@ -61,8 +61,10 @@ def test_columns_and_shape() -> None:
 
 @pytest.mark.parametrize('n', [1, 4, 9])
 def test_row_positions_name_their_columns(n: int) -> None:
-    """The positions the compiled loop writes its rows with are those of the names."""
-    names = table_columns(n)
+    """The positions the compiled loop writes its rows with are those of the names (the run
+    table continues with the detector's columns, computed after the loop)."""
+    names = columns.loop_columns(n)
+    assert table_columns(n) == names + columns.DETECTOR_COLUMNS
     assert len(names) == columns.COL_W_HAT + n + columns.N_EXTRA
     assert names[columns.COL_T] == 't'
     assert [names[i] for i in columns.COL_STATE] == ['x', 'theta', 'x_dot', 'theta_dot']
@@ -250,7 +252,9 @@ def test_diverging_experiment_is_marked_failed_others_fine() -> None:
     assert 'non-finite values at step' in f.message
     for name, v in f.columns.items():
         assert np.all(np.isnan(v[f.failed_step:])), name
-        assert np.all(np.isfinite(v[:f.failed_step])) or name == 'lambda_min_M', name
+        # the detector's statistics (z ~ r^2 / 1e-18) overflow before the loop's values do
+        assert (np.all(np.isfinite(v[:f.failed_step])) or name == 'lambda_min_M'
+                or name in columns.DETECTOR_COLUMNS), name
     assert_same(f, simulate(bad))
     for exp, r in zip(good, (res[0], res[2]), strict=True):
         assert not r.failed

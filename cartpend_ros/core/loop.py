@@ -476,13 +476,18 @@ def _columns_selection(n: int, record: Sequence[str] | None
     return names, np.array([loop.index(c) for c in names], dtype=np.int64), det, wanted
 
 
-def _with_detector(exp: Experiment, cols: dict[str, F64], det: list[str], wanted: list[str]
-                   ) -> dict[str, F64]:
+def _with_detector(exp: Experiment, cols: dict[str, F64], det: list[str], wanted: list[str],
+                   failed: int) -> dict[str, F64]:
     """The table of ``wanted`` columns: the loop's, and the detector's computed from them
-    (it only observes: the same as in the loop, and the loop's kernel stays its own)."""
+    (it only observes: the same as in the loop, and the loop's kernel stays its own); NaN from
+    the ``failed`` step on (-1: none), like the loop's rows."""
     if det:
         from cartpend_ros.core.detection import detector_columns
-        cols = {**cols, **detector_columns(cols, exp)}
+        found = detector_columns(cols, exp)
+        if failed >= 0:
+            for v in found.values():
+                v[failed:] = np.nan
+        cols = {**cols, **found}
     return {c: cols[c] for c in wanted}
 
 
@@ -536,9 +541,9 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
                   failed, stream, k_settle, st['wref'], st['eta'], acc, st['hp'], st['hs'],
                   st['ns'], LANES)
         for b, (i, prep) in enumerate(members):
-            cols = _with_detector(prep.exp, {name: out[b, :, j] for j, name in enumerate(names)},
-                                  det, wanted)
             f = int(failed[b])
+            cols = _with_detector(prep.exp, {name: out[b, :, j] for j, name in enumerate(names)},
+                                  det, wanted, f)
             msg = (f'non-finite values at step {f} (t = {f * prep.exp.dt_ns / 1e9:g} s)'
                    if f >= 0 else '')
             results[i] = SimResult(prep.exp, cols, f >= 0, f if f >= 0 else None, msg,
