@@ -231,7 +231,8 @@ def main() -> int:
         results['graph_peak_rss_bytes'] = rss
         print(f'graph recorded: {results["graph_steps_per_s_recorded"]:.0f} steps/s, '
               f'without the detector: '
-              f'{results["graph_steps_per_s_recorded_no_detector"]:.0f} steps/s, unrecorded: {results["graph_steps_per_s_unrecorded"]:.0f} steps/s, '
+              f'{results["graph_steps_per_s_recorded_no_detector"]:.0f} steps/s, unrecorded: '
+              f'{results["graph_steps_per_s_unrecorded"]:.0f} steps/s, '
               f'start-up {results["graph_startup_s"]:.2f} s', flush=True)
         results['ratio_recorded_to_bare_events_graph'] = (
             results['graph_steps_per_s_recorded'] / bare_res['events_graph'])

@@ -200,13 +200,15 @@ CLOCK_TOPIC = Topic('/clock', CLOCK, DATA_QOS, ('plant',), ('recorder',), 'step'
                     'simulation time t_k')
 REFERENCE = Topic(
     '/reference', JOINT_STATE, DATA_QOS, ('ismc_controller',),
-    ('fdi_attacker', 'attack_detector', 'recorder'), 'step', 'position [x_d, θ_d], velocity [ẋ_d, θ̇_d], effort [T(t_k), 0]', _JS,
+    ('fdi_attacker', 'attack_detector', 'recorder'), 'step',
+    'position [x_d, θ_d], velocity [ẋ_d, θ̇_d], effort [T(t_k), 0]', _JS,
     (Column('x_ref', 'position', CART_JOINT), Column('theta_ref', 'position', PENDULUM_JOINT),
      Column('x_dot_ref', 'velocity', CART_JOINT),
      Column('theta_dot_ref', 'velocity', PENDULUM_JOINT),
      Column('reference_input', 'effort', CART_JOINT)), standin='plant')
 EFFORT_CMD = Topic('/effort_cmd', JOINT_STATE, DATA_QOS, ('ismc_controller',),
-                   ('fdi_attacker', 'attack_detector', 'recorder'), 'step', 'effort [τ_cmd,k], N', _CMD,
+                   ('fdi_attacker', 'attack_detector', 'recorder'), 'step',
+                   'effort [τ_cmd,k], N', _CMD,
                    (Column('effort_cmd', 'effort', CART_JOINT),))
 EFFORT = Topic('/effort', JOINT_STATE, DATA_QOS, ('fdi_attacker',), ('plant', 'recorder'),
                'step', 'effort [τ̃_k = τ_cmd,k + σ_k], N', _CMD,

@@ -11,9 +11,10 @@ Runtime parameters that are not part of the experiment: ``graph.attacker`` (bool
 false when the controller publishes ``/effort`` itself) and ``graph.recorder`` (bool, default
 true), ``graph.detector`` (bool, default the experiment's ``attack_detector.enabled`` when no
 seat is external: the attack detector is in the graph), ``graph.name`` (the experiment's name,
-for the bag's metadata), ``graph.supervised`` (bool, default false; true when the graph script follows ``/plant/status``, which the plant
-then waits for as well), ``graph.run_id`` (int, default 0: none; the run's identity, stamped
-into ``/plant/status`` and ``/graph/ready``: a node acts only on control messages of its own run)
+for the bag's metadata), ``graph.supervised`` (bool, default false; true when the graph
+script follows ``/plant/status``, which the plant then waits for as well), ``graph.run_id``
+(int, default 0: none; the run's identity, stamped into ``/plant/status`` and
+``/graph/ready``: a node acts only on control messages of its own run)
 and ``graph.supervisor_pid`` (int, default 0: none; the node ends when that process, its
 parent, is gone: ``PR_SET_PDEATHSIG`` at start and a check of the parent on a timer);
 ``graph.external`` (string, default '': the seats taken by outside nodes, comma-separated, e.g.
