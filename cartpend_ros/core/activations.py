@@ -52,22 +52,35 @@ def make_activation(psi: str, rbf_centers: tuple[float, ...] = (), rbf_width: fl
 
 
 @njit(cache=True)
-def psi_eval(kind: int, centers: F64, width: float, e: F64, out: F64) -> None:
-    """Evaluate Psi(e) into ``out`` (n,)."""
+def psi_lanes(kind: int, CENT: F64, WIDTH: F64, E: F64, OUT: F64, o: int) -> None:
+    """Psi(e) of every lane b into rows o ... o + n - 1 of ``OUT`` (lanes last) from E (4, nb);
+    CENT (nb, n, 4), WIDTH (nb,) per lane. The one implementation: :func:`psi_eval` is this
+    with one lane."""
+    nb = E.shape[1]
     if kind == TANH:
         for i in range(4):
-            out[i] = np.tanh(e[i])
+            for b in range(nb):
+                OUT[o + i, b] = np.tanh(E[i, b])
     elif kind == LOGISTIC:
         for i in range(4):
-            out[i] = 1.0 / (1.0 + np.exp(-e[i]))
+            for b in range(nb):
+                OUT[o + i, b] = 1.0 / (1.0 + np.exp(-E[i, b]))
     else:
-        inv = 1.0 / (2.0 * width * width)
-        for i in range(centers.shape[0]):
-            d = 0.0
-            for j in range(4):
-                r = e[j] - centers[i, j]
-                d += r * r
-            out[i] = np.exp(-d * inv)
+        for b in range(nb):
+            inv = 1.0 / (2.0 * WIDTH[b] * WIDTH[b])
+            for i in range(CENT.shape[1]):
+                d = 0.0
+                for j in range(4):
+                    r = E[j, b] - CENT[b, i, j]
+                    d += r * r
+                OUT[o + i, b] = np.exp(-d * inv)
+
+
+@njit(cache=True)
+def psi_eval(kind: int, centers: F64, width: float, e: F64, out: F64) -> None:
+    """Evaluate Psi(e) into ``out`` (n,): :func:`psi_lanes` with one lane."""
+    psi_lanes(kind, centers.reshape((1, centers.shape[0], centers.shape[1])), np.full(1, width),
+              e.reshape((4, 1)), out.reshape((out.shape[0], 1)), 0)
 
 
 def psi_rows(act: Activation, E: F64) -> F64:

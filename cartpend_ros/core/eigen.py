@@ -15,6 +15,16 @@ from numpy.typing import NDArray
 
 F64 = NDArray[np.float64]
 
+# Newton steps of _lambda_min4_lanes taken for every lane at once (straight-line code over the
+# lanes, in vector instructions); a lane that needs more goes on alone, with the same steps.
+FAST_STEPS = 2
+MAX_STEPS = 100  # Newton steps after the start, as in lambda_min_lanes
+# Newton stops at a step below 1e-15 of lambda or STEP_TOL tr(M) (>= lambda_max(M)): the
+# rounding of M's entries limits any method to about 1e-16 ||M|| (eigvalsh too), and below
+# it the steps are rounding noise (a 1e-15 relative test alone then ran to 100 steps when
+# lambda_min << ||M||, as along a paper run, where lambda_min / lambda_max is about 1e-4)
+STEP_TOL = 1e-16
+
 
 @njit(cache=True)
 def _factor_rows(n: int) -> int:
@@ -26,8 +36,8 @@ def _factor_rows(n: int) -> int:
 @njit(cache=True)
 def newton_scratch_rows(n: int) -> int:
     """Rows of the scratch W (one column per lane) of :func:`lambda_min_lanes`: the
-    factorization's, then five rows of per-lane iterates."""
-    return _factor_rows(n) + 5
+    factorization's, then six rows of per-lane iterates."""
+    return _factor_rows(n) + 6
 
 
 @njit(cache=True)
@@ -157,6 +167,9 @@ def lambda_min_lanes(MS: F64, o_M: int, n: int, LOWER: F64, OUT: F64, W: F64, JW
     would alone (a finished lane is no longer updated). W: (:func:`newton_scratch_rows`, nb)
     scratch.
     """
+    if n == 4:
+        _lambda_min4_lanes(MS, o_M, LOWER, OUT, W, JW)
+        return
     nb = LOWER.shape[0]
     base = _factor_rows(n)
     LAM = W[base]
@@ -164,8 +177,15 @@ def lambda_min_lanes(MS: F64, o_M: int, n: int, LOWER: F64, OUT: F64, W: F64, JW
     NXT = W[base + 2]
     T2 = W[base + 3]
     ST = W[base + 4]  # 0: iterating, 1: done
+    TOL = W[base + 5]
     for b in range(nb):
         LAM[b] = LOWER[b] if LOWER[b] > 0.0 else 0.0
+        TOL[b] = 0.0
+    for i in range(n):
+        for b in range(nb):
+            TOL[b] += MS[o_M + i * n + i, b]
+    for b in range(nb):
+        TOL[b] *= STEP_TOL
     _inverse_trace_lanes(MS, o_M, n, LAM, W, TR)
     again = False
     for b in range(nb):
@@ -193,7 +213,7 @@ def lambda_min_lanes(MS: F64, o_M: int, n: int, LOWER: F64, OUT: F64, W: F64, JW
             NXT[b] = LAM[b]
             if ST[b] == 0.0:
                 nxt = LAM[b] + 1.0 / TR[b]
-                if nxt - LAM[b] <= 1e-15 * nxt:
+                if nxt - LAM[b] <= 1e-15 * nxt + TOL[b]:
                     OUT[b] = nxt
                     ST[b] = 1.0
                 else:
@@ -213,6 +233,140 @@ def lambda_min_lanes(MS: F64, o_M: int, n: int, LOWER: F64, OUT: F64, W: F64, JW
     for b in range(nb):
         if ST[b] == 0.0:
             OUT[b] = LAM[b]
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _tr4(a00: float, a10: float, a11: float, a20: float, a21: float, a22: float, a30: float,
+         a31: float, a32: float, a33: float, lam: float) -> float:
+    """:func:`_inverse_trace_lanes` of one 4 x 4 lane in registers: tr((M - lam I)^-1) from
+    the lower triangle a_ij of M by LDL^T (the reciprocals of the pivots taken once, four
+    divisions); -1 where M - lam I is not positive definite."""
+    d0 = a00 - lam
+    r0 = 1.0 / d0
+    l10 = a10 * r0
+    l20 = a20 * r0
+    l30 = a30 * r0
+    d1 = (a11 - lam) - l10 * l10 * d0
+    r1 = 1.0 / d1
+    l21 = (a21 - l20 * l10 * d0) * r1
+    l31 = (a31 - l30 * l10 * d0) * r1
+    d2 = ((a22 - lam) - l20 * l20 * d0) - l21 * l21 * d1
+    r2 = 1.0 / d2
+    l32 = ((a32 - l30 * l20 * d0) - l31 * l21 * d1) * r2
+    d3 = (((a33 - lam) - l30 * l30 * d0) - l31 * l31 * d1) - l32 * l32 * d2
+    r3 = 1.0 / d3
+    # one column of L^-1 at a time: tr = sum_j (1/d_j + sum_i c_i^2 / d_i)
+    c1 = -l10
+    c2 = -l20 - l21 * c1
+    c3 = (-l30 - l31 * c1) - l32 * c2
+    acc0 = ((r0 + c1 * c1 * r1) + c2 * c2 * r2) + c3 * c3 * r3
+    c2 = -l21
+    c3 = -l31 - l32 * c2
+    acc1 = (r1 + c2 * c2 * r2) + c3 * c3 * r3
+    c3 = -l32
+    acc2 = r2 + c3 * c3 * r3
+    tr = ((acc0 + acc1) + acc2) + r3
+    ok = (d0 > 0.0) & (d1 > 0.0) & (d2 > 0.0) & (d3 > 0.0)
+    return tr if ok else -1.0
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _step4(a00: float, a10: float, a11: float, a20: float, a21: float, a22: float, a30: float,
+           a31: float, a32: float, a33: float, tol: float, lam: float, tr: float, st: float,
+           out: float) -> tuple[float, float, float, float]:
+    """One Newton step of a lane of :func:`_lambda_min4_lanes` (st 0: iterating), taken
+    whatever st is and kept only while iterating; returns (lam, tr, st, out)."""
+    nxt = lam + 1.0 / tr
+    t2 = _tr4(a00, a10, a11, a20, a21, a22, a30, a31, a32, a33, nxt)
+    fin = (nxt - lam <= 1e-15 * nxt + tol) | (t2 < 0.0)
+    run = st == 0.0
+    out = nxt if (run & fin) else out
+    st = 1.0 if (run & fin) else st
+    keep = run & (not fin)
+    lam = nxt if keep else lam
+    tr = t2 if keep else tr
+    return lam, tr, st, out
+
+
+@njit(cache=True, error_model='numpy')
+def _lambda_min4_lanes(MS: F64, o_M: int, LOWER: F64, OUT: F64, W: F64, JW: F64) -> None:
+    """:func:`lambda_min_lanes` for n = 4, each lane with exactly its steps (the same bits):
+    the start and the first ``FAST_STEPS`` Newton steps of every lane in one pass over the
+    lanes (the matrix and the iterate in registers, a finished lane's later steps discarded),
+    then, lane by lane, what a lane still needs (more steps, the restart from 0, Jacobi)."""
+    nb = LOWER.shape[0]
+    base = _factor_rows(4)
+    LAM = W[base]
+    TR = W[base + 1]
+    ST = W[base + 4]  # 0: iterating, 1: done, 2: M - LOWER I not positive definite
+    for b in range(nb):
+        a00 = MS[o_M, b]
+        a10 = MS[o_M + 4, b]
+        a11 = MS[o_M + 5, b]
+        a20 = MS[o_M + 8, b]
+        a21 = MS[o_M + 9, b]
+        a22 = MS[o_M + 10, b]
+        a30 = MS[o_M + 12, b]
+        a31 = MS[o_M + 13, b]
+        a32 = MS[o_M + 14, b]
+        a33 = MS[o_M + 15, b]
+        tol = STEP_TOL * (((a00 + a11) + a22) + a33)
+        lam = LOWER[b] if LOWER[b] > 0.0 else 0.0
+        tr = _tr4(a00, a10, a11, a20, a21, a22, a30, a31, a32, a33, lam)
+        st = 0.0 if tr >= 0.0 else 2.0
+        out = 0.0
+        # FAST_STEPS = 2 steps, written out (straight-line code vectorizes)
+        lam, tr, st, out = _step4(a00, a10, a11, a20, a21, a22, a30, a31, a32, a33, tol, lam,
+                                  tr, st, out)
+        lam, tr, st, out = _step4(a00, a10, a11, a20, a21, a22, a30, a31, a32, a33, tol, lam,
+                                  tr, st, out)
+        LAM[b] = lam
+        TR[b] = tr
+        ST[b] = st
+        OUT[b] = out
+    for b in range(nb):
+        if ST[b] == 1.0:
+            continue
+        a00 = MS[o_M, b]
+        a10 = MS[o_M + 4, b]
+        a11 = MS[o_M + 5, b]
+        a20 = MS[o_M + 8, b]
+        a21 = MS[o_M + 9, b]
+        a22 = MS[o_M + 10, b]
+        a30 = MS[o_M + 12, b]
+        a31 = MS[o_M + 13, b]
+        a32 = MS[o_M + 14, b]
+        a33 = MS[o_M + 15, b]
+        tol = STEP_TOL * (((a00 + a11) + a22) + a33)
+        lam = LAM[b]
+        tr = TR[b]
+        steps = MAX_STEPS - FAST_STEPS
+        if ST[b] == 2.0:
+            steps = MAX_STEPS
+            if lam > 0.0:  # rounding: the bound is not below lambda_min; start at 0
+                lam = 0.0
+                tr = _tr4(a00, a10, a11, a20, a21, a22, a30, a31, a32, a33, lam)
+            if tr < 0.0:  # M itself is not positive definite: Jacobi
+                for i in range(16):
+                    JW[i] = MS[o_M + i, b]
+                OUT[b] = lambda_min_sym(JW[:16], 4, JW[16:])
+                continue
+        done = False
+        for _ in range(steps):
+            nxt = lam + 1.0 / tr
+            if nxt - lam <= 1e-15 * nxt + tol:
+                OUT[b] = nxt
+                done = True
+                break
+            t2 = _tr4(a00, a10, a11, a20, a21, a22, a30, a31, a32, a33, nxt)
+            if t2 < 0.0:
+                OUT[b] = nxt
+                done = True
+                break
+            lam = nxt
+            tr = t2
+        if not done:
+            OUT[b] = lam
 
 
 @njit(cache=True)

@@ -52,7 +52,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from cartpend_ros.core.activations import Activation, make_activation, psi_eval
+from cartpend_ros.core.activations import Activation, make_activation, psi_lanes
 from cartpend_ros.core.eigen import jacobi_scratch_size, lambda_min_lanes, newton_scratch_rows
 from cartpend_ros.core.model import error_system
 from cartpend_ros.core.params import CONTROLS, Experiment, n_features
@@ -211,8 +211,7 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
     c_psi = SC_PSI
     c_FN, c_rhs, c_v, c_FM, c_A, c_btv, c_S, c_low, c_lam = _scratch_rows(n)
 
-    for b in range(nb):
-        psi_eval(kind, CENT[b], WIDTH[b], E[:, b], SC[c_psi:c_psi + n, b])
+    psi_lanes(kind, CENT, WIDTH, E, SC, c_psi)
 
     if k == 0:
         for i in range(4):
@@ -371,13 +370,17 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
             # Gaussian elimination without pivoting: A = I + dt/2 eta Phi M is Phi times the
             # positive definite Phi^-1 + dt/2 eta M, for which it is stable (and with eta = 0,
             # A = I and W = rhs exactly).
+            # (the multipliers f of a row into the free row c_btv first, then each entry over
+            # the lanes: vector instructions, each lane's operations unchanged)
             for col in range(n):
                 for r in range(col + 1, n):
                     for b in range(nb):
-                        f = SC[c_A + r * n + col, b] / SC[c_A + col * n + col, b]
-                        for j in range(col, n):
-                            SC[c_A + r * n + j, b] -= f * SC[c_A + col * n + j, b]
-                        SC[c_rhs + r, b] -= f * SC[c_rhs + col, b]
+                        SC[c_btv, b] = SC[c_A + r * n + col, b] / SC[c_A + col * n + col, b]
+                    for j in range(col, n):
+                        for b in range(nb):
+                            SC[c_A + r * n + j, b] -= SC[c_btv, b] * SC[c_A + col * n + j, b]
+                    for b in range(nb):
+                        SC[c_rhs + r, b] -= SC[c_btv, b] * SC[c_rhs + col, b]
             for r in range(n - 1, -1, -1):
                 for j in range(r + 1, n):
                     for b in range(nb):
