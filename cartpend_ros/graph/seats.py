@@ -22,7 +22,8 @@ from cartpend_ros.core.topology import Graph
 RUN_INFO = 'run.json'  # in the run directory: its domain, identity and outside seats
 ENV_SCRIPT = 'ros_env.sh'  # in the run directory: `source` it to join the run's domain
 # the endpoints of our own processes that are not named after their seat
-_OUR_NODE_NAMES = frozenset({*(n.name for n in topology.NODES), 'recorder_sink'})
+_OUR_NODE_NAMES = frozenset({*(n.name for n in topology.NODES), 'recorder_sink',
+                             f'{topology.DETECTOR.name}_sink'})
 
 
 @dataclass

@@ -262,6 +262,11 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         self.expect_publisher(sub, self.graph.expected_publishers(sub.topic_name))
         return sub
 
+    def mark_state_subscription(self, sub: Any) -> None:
+        """``sub`` (on a helper node that counts :attr:`states_heard` itself) is this node's
+        ``/joint_states``: a node started by hand ends when the plant leaves it."""
+        self._states_sub = sub
+
     # -- scheduling -----------------------------------------------------------------------
     def tune_process(self) -> None:
         """Before stepping: freeze what start-up allocated out of the garbage collector's

@@ -7,7 +7,8 @@ controller then publishes it), steps :class:`~cartpend_ros.core.detection.Detect
 compiled step the offline run table is computed with) once per step, and publishes
 ``/detector/residual`` k (r_k, z_k, the chi2 window sum, the CUSUM, sigma_hat_k) and
 ``/detector/alarm`` k (one flag per test). It only observes: nothing waits for it on the
-loop's critical path (the recorder, and through it the plant's flow control, does).
+loop's critical path (the recorder, and through it the plant's flow control, does). Its
+subscriptions are drained in batches by a timer, as the recorder's are.
 
 The experiment's ``attack_detector`` section holds the tests' parameters; with
 ``enabled: false`` the node refuses to start (exit 2): leave it out of the graph
@@ -16,17 +17,20 @@ The experiment's ``attack_detector`` section holds the tests' parameters; with
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
+from rclpy.node import Node
 
 from cartpend_ros.core import topology
 from cartpend_ros.core.detection import Detector
 from cartpend_ros.core.errors import InputError
-from cartpend_ros.nodes.common import GraphNode, run_node
+from cartpend_ros.nodes.common import GraphNode, message_class, run_node
 from cartpend_ros.nodes.messages import codec, decode_command, decode_joint_state
 
 _W1 = 'w_hat_1'
+DRAIN_PERIOD_S = 0.005  # the inputs are drained this often (steady clock)
 
 
 class DetectorNode(GraphNode):
@@ -62,48 +66,68 @@ class DetectorNode(GraphNode):
         self.alarm_layout = codec(topology.DETECTOR_ALARM)
         self.residual_pub = self.publisher(topology.DETECTOR_RESIDUAL)
         self.alarm_pub = self.publisher(topology.DETECTOR_ALARM)
-        self.subs = [self.subscription(topology.JOINT_STATES, self.on_state),
-                     self.subscription(topology.REFERENCE, self.on_reference),
-                     self.subscription(topology.ISMC_STATE, self.on_ismc),
-                     self.subscription(cmd_topic, self.on_command)]
+        # The subscriptions live on a node that no executor spins; a timer drains them (as the
+        # recorder does): one wake-up per batch, not four per step (realtime: the detector
+        # runs beside the recorder, below the loop's threads, and must keep up).
+        self.sink = Node(f'{topology.DETECTOR.name}_sink', context=self.context)
+        self.inputs: list[tuple[Any, Any, Callable[[bytes], None]]] = []
+        for topic, on in ((topology.JOINT_STATES, self.on_state),
+                          (topology.REFERENCE, self.on_reference),
+                          (topology.ISMC_STATE, self.on_ismc), (cmd_topic, self.on_command)):
+            sub = self.subscription(topic, _never_called, node=self.sink)
+            self.inputs.append((sub.handle, message_class(topic.type), on))
+            if topic is topology.JOINT_STATES:
+                self.mark_state_subscription(sub)
         # the compiled step loaded now (numba cache), on a throwaway copy
         Detector(self.exp).advance(np.zeros(4), np.zeros(4), np.zeros(n), 0.0)
+        self.drain_timer = self.create_timer(DRAIN_PERIOD_S, self.drain, clock=self._steady())
         self.start_readiness()
+
+    def drain(self) -> None:
+        """Take every message waiting on the four inputs, then answer the steps complete."""
+        for handle, msg_type, on in self.inputs:
+            while (got := handle.take_message(msg_type, True)) is not None:
+                on(got[0])
+        self.try_join()
 
     def on_state(self, data: bytes) -> None:
         t_ns, p, v, _ = decode_joint_state(self.state_layout, data)
         self.states[t_ns] = (p[0], p[1], v[0], v[1])
-        self.try_join()
+        self.states_heard += 1
 
     def on_reference(self, data: bytes) -> None:
         t_ns, p, v, _ = decode_joint_state(self.ref_layout, data)
         self.refs[t_ns] = (p[0], p[1], v[0], v[1])
-        self.try_join()
 
     def on_ismc(self, data: bytes) -> None:
         t_ns, p, _, _ = decode_joint_state(self.ismc_layout, data)
         self.weights[t_ns] = tuple(p[self.w0:self.w0 + self.n])
-        self.try_join()
 
     def on_command(self, data: bytes) -> None:
         t_ns, tau = decode_command(self.cmd_layout, data)
         self.cmds[t_ns] = tau
-        self.try_join()
 
     def try_join(self) -> None:
         """Answer every step, in order, whose four inputs have arrived."""
+        states, refs, weights, cmds = self.states, self.refs, self.weights, self.cmds
         while self.exit_code is None:
             t_ns = self.next_k * self.dt_ns
-            if (t_ns not in self.cmds or t_ns not in self.states or t_ns not in self.refs
-                    or t_ns not in self.weights):
+            if t_ns not in cmds or t_ns not in states or t_ns not in refs or t_ns not in weights:
                 return
-            self.y[:] = self.states.pop(t_ns)
-            self.r[:] = self.refs.pop(t_ns)
-            self.w[:] = self.weights.pop(t_ns)
-            out = self.det.advance(self.y, self.r, self.w, self.cmds.pop(t_ns)).tolist()
+            self.y[:] = states.pop(t_ns)
+            self.r[:] = refs.pop(t_ns)
+            self.w[:] = weights.pop(t_ns)
+            out = self.det.advance(self.y, self.r, self.w, cmds.pop(t_ns)).tolist()
             self.residual_pub.publish(self.residual_layout.encode(t_ns, out[:8]))
             self.alarm_pub.publish(self.alarm_layout.encode(t_ns, out[8:]))
             self.next_k += 1
+
+    def close(self) -> None:
+        self.sink.destroy_node()
+
+
+def _never_called(_: bytes) -> None:  # the sink node is not spun; drain() takes its messages
+    raise AssertionError('attack_detector_sink is drained, not spun')
 
 
 def main(args: Sequence[str] | None = None) -> int:
