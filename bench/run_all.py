@@ -108,6 +108,11 @@ def render(res: dict[str, object]) -> str:
             f'{fmt(b["single_graph"])}',
             f'{fmt(graph["ratio_recorded_to_bare_events_minimal"])}, '
             f'{fmt(graph["ratio_recorded_to_bare_events_graph"])}')
+        if 'graph_steps_per_s_recorded_no_detector' in graph:  # the fifth node's cost
+            row('lockstep graph with recording, without the attack detector (steps/s)',
+                fmt(graph['graph_steps_per_s_recorded_no_detector']),
+                'with the detector (the row above), measured side by side',
+                f'{fmt(graph["detector_cost_ratio"])}')
         row('lockstep graph without recorder (steps/s)',
             fmt(graph['graph_steps_per_s_unrecorded']), '', '')
         row('time from starting the graph to its first step', f'{fmt(graph["graph_startup_s"])} s',

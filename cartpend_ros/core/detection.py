@@ -38,7 +38,7 @@ Covariance (:func:`residual_covariance`), unless ``DetectorConfig.covariance`` o
   the residual carries v_k - Phi v_(k-1). Consecutive residuals then share v_(k-1) (an MA(1)
   sequence): the window sum is not exactly chi-square with 4 N degrees of freedom, which is why
   the thresholds are to be calibrated by Monte Carlo, not read from a table;
-- floor (``DetectorConfig.floor``, standard deviations per channel): what the model above
+- floor (``attack_detector.floor``, standard deviations per channel): what the model above
   leaves out (integration error, rounding, the nonlinear plant's departure from (2), the
   actuator's delay and limits, which the defender's Gamma tau_cmd does not model). Its default
   is small, for the paper's linear plant at 1 ms; a nonlinear plant needs a larger one.
