@@ -99,6 +99,7 @@ def workdir(tmp_path: Path) -> Path:
     ('recorder', 'chunk_size:=1', 'recorder.chunk_size: expected an integer in [4096'),
     ('ismc_controller', 'c2:=fast', 'ismc_controller.c2'),
     ('fdi_attacker', 'attack.type:=laser', 'fdi_attacker.attack.type'),
+    ('attack_detector', 'window:=0', 'attack_detector.window: expected an integer in [1'),
     ('plant', 'duration:=60', 'duration: expected a double, got the integer 60'),
 ])
 def test_a_bad_p_value_exits_2_with_one_line(exe: str, param: str, culprit: str,
@@ -247,3 +248,13 @@ def test_no_detector_is_recorded_and_its_columns_are_nan(tmp_path: Path) -> None
     for c in DETECTOR_COLUMNS:
         assert np.isnan(data.columns[c]).all(), c
     assert not (run / 'logs' / 'attack_detector.log').exists()
+
+
+def test_a_disabled_detector_refuses_to_start(env: object) -> None:
+    proc = subprocess.run([str(BIN / 'attack_detector'), '--ros-args', '--params-file',
+                           str(PAPER), '-p', 'enabled:=false'], env=env,  # type: ignore[arg-type]
+                          capture_output=True, text=True, timeout=TIMEOUT_S, check=False)
+    assert proc.returncode == 2, proc.stderr
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith('error:')]
+    assert len(errors) == 1 and 'attack_detector.enabled is false' in errors[0], proc.stderr
+    assert 'Traceback' not in proc.stderr
