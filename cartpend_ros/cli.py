@@ -284,6 +284,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help='also run every sample with fdi_attacker.attack.type=none and add '
                         '<metric>_vs_attack_free, the ratio to that run, for the error, '
                         'energy and chattering metrics (twice the simulation)')
+    p.add_argument('--detection', action='store_true',
+                   help='run the attack detector (attack_detector section) over every sample: '
+                        'its metrics join samples.csv; roc.csv, detection.json and the ROC and '
+                        'delay figures from the attack-free runs (--attack-free twins, samples '
+                        'without attack) and the attacked ones, per attack type')
+    p.add_argument('--calibrate', metavar='RATE', type=_positive_float, default=None,
+                   help='with --detection implied: the thresholds of each test for RATE false '
+                        'alarms per hour on the attack-free runs, with their 95 %% interval '
+                        '(detection.json, summary.md)')
     _add_duration(p)
     _add_set(p)
     _add_out(p, 'runs/<UTC time>-sweep/')

@@ -437,7 +437,10 @@ def test_write_run_dir(tmp_path: Path) -> None:
     rundir = _write_run(tmp_path, 'one', 1.0)
     for f in ('config.yaml', 'table.csv', 'metrics.json', 'report.md'):
         assert (rundir / f).is_file(), f
-    assert sorted(p.name for p in (rundir / 'figures').iterdir()) == sorted(PAPER_FIGURES)
+    from cartpend_ros.analysis.roc_plots import DETECTION_FIGURE
+
+    assert sorted(p.name for p in (rundir / 'figures').iterdir()) == sorted(
+        [*PAPER_FIGURES, DETECTION_FIGURE])
     assert 'never held' in (rundir / 'report.md').read_text()
     mod = _experiment_module()
     exp = mod.load_experiment(rundir / 'config.yaml')

@@ -21,8 +21,10 @@ them):
                                window opens at row 0)
 =======================  ====  ==========================================================
 
-Not yet in ``metrics.json`` / ``report.md`` (the wiring is a later step): the run directory's
-metrics stay what :func:`~cartpend_ros.analysis.metrics.compute_metrics` computes.
+A run directory (:func:`~cartpend_ros.analysis.rundir.write_run_dir`) appends these keys to
+``metrics.json`` after those of :func:`~cartpend_ros.analysis.metrics.compute_metrics`, gives
+them a section of ``report.md`` and draws ``figures/fig7_detection.png``
+(:func:`detection_of_run`), unless the experiment's ``attack_detector`` is disabled.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from numpy.typing import NDArray
 from cartpend_ros.core.detection import TESTS, DetectionResult
 
 if TYPE_CHECKING:
+    from cartpend_ros.core.detection import DetectorConfig
     from cartpend_ros.core.params import Experiment
 
 NAN = float('nan')
@@ -126,4 +129,60 @@ def detection_table(metrics: Mapping[str, float]) -> list[str]:
     for test in TESTS:
         vals = ' | '.join(cell(metrics.get(f'{test}_{k}', NAN)) for k in keys)
         lines.append(f'| `{test}` | {vals} |')
+    return lines
+
+
+def detector_config(exp: Experiment) -> DetectorConfig:
+    """The detector of ``exp``: its ``attack_detector`` section."""
+    from cartpend_ros.core.detection import DetectorConfig
+
+    section = getattr(exp, 'attack_detector', None)
+    if isinstance(section, DetectorConfig):
+        return section
+    from_experiment = getattr(DetectorConfig, 'from_experiment', None)
+    if section is not None and from_experiment is not None:
+        cfg: DetectorConfig = from_experiment(exp)
+        return cfg
+    return DetectorConfig()
+
+
+def detection_of_run(columns: Mapping[str, np.ndarray], exp: Experiment
+                     ) -> tuple[DetectionResult, dict[str, float]] | None:
+    """The detector over a run table and its metrics (:func:`detection_metrics`); None when
+    the experiment's detector is disabled.
+
+    Raises
+    ------
+    InputError
+        The table lacks a column the detector reads.
+    """
+    from cartpend_ros.core.detection import detect
+
+    cfg = detector_config(exp)
+    if not cfg.enabled:
+        return None
+    result = detect(columns, exp, cfg)
+    return result, detection_metrics(result, columns, exp)
+
+
+def detection_section(result: DetectionResult, metrics: Mapping[str, float],
+                      exp: Experiment) -> list[str]:
+    """report.md's detection section: the thresholds, the table, a sentence per test."""
+    c = result.config
+    lines = ['## Detection', '',
+             'The defender\'s tests on what the controller saw and sent (docs/metrics.md, '
+             f'"Detection"): chi2 window of {c.window} steps, threshold {c.chi2_threshold:g}; '
+             f'CUSUM drift {c.cusum_drift:g}, threshold {c.cusum_threshold:g}; |sigma_hat| '
+             f'threshold {c.sigma_threshold:g} N. Times in s from t_0; false alarms before '
+             'the attack window opens (the whole run without an attack).', '',
+             *detection_table(metrics), '']
+    if exp.fdi_attacker.attack.type != 'none':
+        seen = [t for t in TESTS if metrics.get(f'{t}_missed') == 0.0]
+        missed = [t for t in TESTS if metrics.get(f'{t}_missed') == 1.0]
+        if seen:
+            lines.append('Detected by ' + ', '.join(f'`{t}`' for t in seen) + '.')
+        if missed:
+            lines.append('Missed by ' + ', '.join(f'`{t}`' for t in missed) +
+                         ' (no alarm while the attack was active).')
+        lines.append('')
     return lines

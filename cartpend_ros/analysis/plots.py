@@ -56,6 +56,8 @@ FIGURE_CAPTIONS: dict[str, str] = {
     'fig4_weights': 'Figure 4: weight estimates Ŵ against the attack weights W',
     'fig5_forces': 'Figure 5: commanded force, applied force and attack',
     'fig6_attack': 'Attack signal σ and its estimate σ̂ = Ψ(e)Ŵ',
+    'fig7_detection': 'Detection: each test\'s statistic against its threshold, the attack '
+                      'window shaded, alarms marked',
 }
 """Caption of each figure (by file stem), the title of the figure and of its report entry."""
 
@@ -107,7 +109,7 @@ def figure_options(env: Mapping[str, str] | None = None) -> FigureOptions:
 
 
 @contextlib.contextmanager
-def _styled(opts: FigureOptions) -> Iterator[None]:
+def styled(opts: FigureOptions) -> Iterator[None]:
     import matplotlib.style
 
     with matplotlib.style.context(opts.style):
@@ -152,7 +154,7 @@ def _legend(ax: Any) -> None:
     ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize='small', borderaxespad=0.0)
 
 
-def _save(fig: Figure, path: Path, opts: FigureOptions = FigureOptions()) -> Path:
+def save_figure(fig: Figure, path: Path, opts: FigureOptions = FigureOptions()) -> Path:
     """Write ``fig`` as ``path`` in every format of ``opts``; the path of the first format."""
     out = [path.with_suffix(f'.{f}') for f in opts.formats]
     for p in out:
@@ -193,7 +195,7 @@ def paper_figures(columns: Mapping[str, np.ndarray], exp: Experiment,
     ref = None
     if reference is not None and len(reference.get('t', ())) == len(col['t']):
         ref = {k: np.asarray(v, dtype=np.float64) for k, v in reference.items()}
-    with _styled(opts):
+    with styled(opts):
         return _paper_figures(col, exp, outdir, opts, ref)
 
 
@@ -209,7 +211,7 @@ def _paper_figures(col: dict[str, np.ndarray], exp: Experiment, outdir: Path,
     def save(fig: Figure, i: int) -> None:
         stem = Path(PAPER_FIGURES[i]).stem
         _title(fig, stem, exp)
-        paths.append(_save(fig, outdir / PAPER_FIGURES[i], opts))
+        paths.append(save_figure(fig, outdir / PAPER_FIGURES[i], opts))
 
     # Figure 1: paths, actual solid, reference dashed.
     fig, (ax1, ax2) = _figure(2, height=2.8)
@@ -341,7 +343,7 @@ def overlay_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray]]], outdir
     tables = [(label, {k: np.asarray(v, dtype=np.float64) for k, v in col.items()})
               for label, col in runs]
     opts = figure_options()
-    with _styled(opts):
+    with styled(opts):
         return _overlay_figures(tables, exps, outdir, opts)
 
 
@@ -363,7 +365,7 @@ def _overlay_figures(tables: list[tuple[str, dict[str, np.ndarray]]],
         ax.set_ylabel(ylabel)
         _legend(ax)
         ax.set_title(f'comparison: {what}')
-        paths.append(_save(fig, outdir / fname, opts))
+        paths.append(save_figure(fig, outdir / fname, opts))
 
     werrs = [(label, col['t'], weight_error_norm(col, exp))
              for (label, col), exp in zip(tables, exps, strict=True) if exp is not None]
@@ -375,5 +377,5 @@ def _overlay_figures(tables: list[tuple[str, dict[str, np.ndarray]]],
         ax.set_ylabel(r'weight error $\|\hat{W} - W\|$ (N)')
         _legend(ax)
         ax.set_title('comparison: weight estimation error')
-        paths.append(_save(fig, outdir / OVERLAY_FIGURES[3], opts))
+        paths.append(save_figure(fig, outdir / OVERLAY_FIGURES[3], opts))
     return paths

@@ -110,7 +110,8 @@ def theorem1_sentence(exp: Experiment, metrics: Mapping[str, float]) -> str:
 
 
 def write_report(rundir: str | Path, exp: Experiment, metrics: Mapping[str, float],
-                 figures: Sequence[str | Path], *, notes: Iterable[str] = ()) -> Path:
+                 figures: Sequence[str | Path], *, notes: Iterable[str] = (),
+                 sections: Sequence[str] = ()) -> Path:
     """Write ``report.md`` into ``rundir``.
 
     Parameters
@@ -120,6 +121,7 @@ def write_report(rundir: str | Path, exp: Experiment, metrics: Mapping[str, floa
     metrics : from :func:`cartpend_ros.analysis.metrics.compute_metrics`.
     figures : PNG files to embed (absolute, or relative to ``rundir``).
     notes : extra lines for a Notes section (warnings, provenance).
+    sections : further Markdown lines after the metrics (e.g. the detection's section).
 
     Returns
     -------
@@ -140,6 +142,8 @@ def write_report(rundir: str | Path, exp: Experiment, metrics: Mapping[str, floa
                                     if key.startswith('w_hat_') else ('', ''))
         meaning = meaning.replace('|', '\\|')  # a bare | would end the Markdown cell
         lines.append(f'| `{key}` | {fmt(value)} | {unit} | {meaning} |')
+    if sections:
+        lines += ['', *sections]
     lines += ['', '## Figures', '']
     for fig in figures:
         p = Path(fig)

@@ -26,6 +26,7 @@ import numpy as np
 from cartpend_ros.core.errors import InputError
 
 if TYPE_CHECKING:
+    from cartpend_ros.core.detection import DetectionResult
     from cartpend_ros.core.params import Experiment
 
 _MAX_SUFFIX = 1000
@@ -162,11 +163,39 @@ def write_run_dir(rundir: str | Path, exp: Experiment, columns: Mapping[str, np.
     (rundir / 'config.yaml').write_text(dump_experiment(exp), encoding='utf-8')
     write_table(rundir / 'table.csv', columns)
     metrics = compute_metrics(columns, exp)
+    notes = list(extra_notes)
+    detection = _detection(columns, exp, notes)
+    if detection is not None:
+        metrics.update(detection[1])
     (rundir / 'metrics.json').write_text(metrics_json(metrics), encoding='utf-8')
     figures = paper_figures(columns, exp, rundir / 'figures',
                             reference=attack_free_reference(exp, columns))
-    write_report(rundir, exp, metrics, figures, notes=list(extra_notes))
+    sections: list[str] = []
+    if detection is not None:
+        from cartpend_ros.analysis.detection import attack_window, detection_section
+        from cartpend_ros.analysis.roc_plots import DETECTION_FIGURE, detection_figure
+
+        result, det_metrics = detection
+        t = np.asarray(columns['t'], dtype=np.float64)
+        figures.append(detection_figure(result, t, attack_window(columns, exp, t.size), exp,
+                                        rundir / 'figures' / DETECTION_FIGURE))
+        sections = detection_section(result, det_metrics, exp)
+    write_report(rundir, exp, metrics, figures, notes=notes, sections=sections)
     return metrics
+
+
+def _detection(columns: Mapping[str, np.ndarray], exp: Experiment, notes: list[str]
+               ) -> tuple[DetectionResult, dict[str, float]] | None:
+    """The detector over the run's table (None when disabled, or with a note when the table
+    cannot feed it)."""
+    from cartpend_ros.analysis.detection import detection_of_run
+    from cartpend_ros.core.errors import InputError
+
+    try:
+        return detection_of_run(columns, exp)
+    except InputError as exc:
+        notes.append(f'no detection: {exc}')
+        return None
 
 
 class StagedRunDir:

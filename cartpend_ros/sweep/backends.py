@@ -31,6 +31,7 @@ from cartpend_ros.core.errors import InputError
 from cartpend_ros.progress import Progress
 
 if TYPE_CHECKING:
+    from cartpend_ros.analysis.roc import RunDetection
     from cartpend_ros.core.params import Experiment
 
 CHUNK_BYTES = 256 * 2**20
@@ -59,6 +60,8 @@ class SampleResult:
     message: str
     metrics: Mapping[str, float]
     columns: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    detection: RunDetection | None = field(default=None, repr=False)
+    """With ``detection``: the run reduced on the detector's threshold grids."""
 
 
 def metric_columns(n: int, *, with_lambda: bool = True) -> list[str]:
@@ -77,8 +80,8 @@ def _n_weights(exp: Experiment) -> int:
 
 
 def run_chunk(items: Sequence[tuple[int, Experiment]], *, keep_tables: bool = False,
-              with_lambda: bool = True, numba_threads: int | None = None
-              ) -> list[SampleResult]:
+              with_lambda: bool = True, numba_threads: int | None = None,
+              detection: bool = False) -> list[SampleResult]:
     """Simulate a chunk of samples with :func:`simulate_batch` and compute their metrics.
 
     The unit of work shipped to a worker (a process, a Dask worker): picklable arguments in,
@@ -86,7 +89,9 @@ def run_chunk(items: Sequence[tuple[int, Experiment]], *, keep_tables: bool = Fa
     and no run table is kept, unless ``keep_tables`` (then every column is recorded as well,
     and the metrics are still the streamed ones, so samples.csv does not depend on it). A run
     with a non-finite value (a diverged sample) gets ``compute_metrics`` of its table instead,
-    which is simulated again for it when it was not kept.
+    which is simulated again for it when it was not kept. With ``detection``, the columns the
+    detector reads are recorded too, and each sample gets the detection metrics and its
+    :class:`~cartpend_ros.analysis.roc.RunDetection` (:mod:`cartpend_ros.sweep.detection`).
     """
     from cartpend_ros.core.loop import simulate_batch
     from cartpend_ros.core.metric_rules import default_settle_time, first_settled_row
@@ -99,8 +104,13 @@ def run_chunk(items: Sequence[tuple[int, Experiment]], *, keep_tables: bool = Fa
         numba.set_num_threads(max(1, min(numba_threads, most)))
     exps = [e for _, e in items]
     settle = [default_settle_time(e.n_steps() * float(e.dt)) for e in exps]
-    results = simulate_batch(exps, record=None if keep_tables else (), with_lambda=with_lambda,
-                             settle_times=settle)
+    record: list[str] | None = None if keep_tables else []
+    if detection and record is not None:
+        from cartpend_ros.sweep.detection import detector_columns
+
+        n_w = {_n_weights(e) for e in exps}  # one recorded set for every group of the chunk
+        record = detector_columns(n_w.pop()) if len(n_w) == 1 else None
+    results = simulate_batch(exps, record=record, with_lambda=with_lambda, settle_times=settle)
     out: list[SampleResult] = []
     redo: list[int] = []
     for j, ((i, exp), res) in enumerate(zip(items, results, strict=True)):
@@ -113,11 +123,18 @@ def run_chunk(items: Sequence[tuple[int, Experiment]], *, keep_tables: bool = Fa
                                        with_lambda=with_lambda)
         if metrics is None:
             redo.append(j)
+        found = None
+        if detection and not res.failed:
+            from cartpend_ros.sweep.detection import detect_sample
+
+            det_metrics, found = detect_sample(res.columns, exp)
+            if metrics is not None:
+                metrics = {**metrics, **det_metrics}
         cols = ({k: np.ascontiguousarray(v) for k, v in res.columns.items()}
                 if keep_tables else None)
         out.append(SampleResult(i, res.failed, res.message,
                                 MetricRow(metrics) if metrics is not None else MetricRow({}),
-                                cols))
+                                cols, found))
     del results
     if redo:
         _from_tables([out[j] for j in redo], [exps[j] for j in redo], with_lambda)
@@ -143,7 +160,7 @@ def _from_tables(rows: list[SampleResult], exps: list[Experiment], with_lambda: 
 
 
 def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: bool = False,
-               budget: int = CHUNK_BYTES, multiple: int = 1) -> int:
+               budget: int = CHUNK_BYTES, multiple: int = 1, detection: bool = False) -> int:
     """Samples per chunk: run tables under ``budget`` bytes, at least 4 chunks per worker
     when there are enough samples, rounded up to a ``multiple`` (of the threads that share a
     chunk) when memory allows."""
@@ -151,9 +168,14 @@ def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: boo
         return 1
     from cartpend_ros.core.columns import table_columns
 
-    # without tables a sample holds at most its noise draws (attack, disturbance) per step
-    per = max(e.n_steps() * (len(table_columns(_n_weights(e))) if keep_tables else 2) * 8
-              for e in exps[:64])
+    # without tables a sample holds at most its noise draws (attack, disturbance) per step,
+    # and with detection the columns the detector reads
+    def width(e: Experiment) -> int:
+        if keep_tables:
+            return len(table_columns(_n_weights(e)))
+        return 2 + (10 + _n_weights(e) if detection else 0)
+
+    per = max(e.n_steps() * width(e) * 8 for e in exps[:64])
     by_memory = max(1, budget // max(per, 1))
     balance = max(1, math.ceil(len(exps) / (4 * max(workers, 1))))
     size = max(1, min(by_memory, balance, MAX_CHUNK))
@@ -182,8 +204,8 @@ def _chunks(items: Sequence[tuple[int, Experiment]], size: int) -> Iterator[Chun
 def run_samples(items: Sequence[tuple[int, Experiment]], *, scheduler: Any = None,
                 local: Literal['inprocess', 'processes'] = 'inprocess',
                 keep_tables: bool = False, with_lambda: bool = True, progress: bool = True,
-                size: int | None = None, on_result: Callable[[SampleResult], None] | None = None
-                ) -> tuple[list[SampleResult], dict[str, Any]]:
+                size: int | None = None, on_result: Callable[[SampleResult], None] | None = None,
+                detection: bool = False) -> tuple[list[SampleResult], dict[str, Any]]:
     """Run validated samples in chunks; returns the results in input order and run facts.
 
     Parameters
@@ -199,6 +221,7 @@ def run_samples(items: Sequence[tuple[int, Experiment]], *, scheduler: Any = Non
     progress : draw the progress bar on stderr.
     size : samples per chunk (default :func:`chunk_size`).
     on_result : called with each result as it arrives (e.g. to write its table and drop it).
+    detection : run the detector over every sample (:mod:`cartpend_ros.sweep.detection`).
 
     Returns
     -------
@@ -215,7 +238,8 @@ def run_samples(items: Sequence[tuple[int, Experiment]], *, scheduler: Any = Non
         import numba
 
         threads = int(numba.get_num_threads())
-    size = size or chunk_size(exps, workers=workers, keep_tables=keep_tables, multiple=threads)
+    size = size or chunk_size(exps, workers=workers, keep_tables=keep_tables, multiple=threads,
+                              detection=detection)
     chunks = list(_chunks(items, size))
     sim_s = sum(e.n_steps() * float(e.dt) for e in exps)
     bar = Progress(len(items), functools.partial(_bar_text, sim_s=sim_s), enabled=progress,
@@ -229,7 +253,7 @@ def run_samples(items: Sequence[tuple[int, Experiment]], *, scheduler: Any = Non
             results[r.index] = r
         bar.advance(len(batch))
 
-    kwargs = {'keep_tables': keep_tables, 'with_lambda': with_lambda}
+    kwargs = {'keep_tables': keep_tables, 'with_lambda': with_lambda, 'detection': detection}
     t0 = time.perf_counter()
     if client is not None:
         backend = f'dask {getattr(client.scheduler, "address", scheduler)}'

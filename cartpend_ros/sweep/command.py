@@ -33,7 +33,8 @@ def run_sweep(args: Any) -> int:
     Reads ``args.config``, ``vary``, ``samples``, ``seed``, ``scheduler``, ``keep_tables``,
     ``graph``, ``duration``, ``set`` (or ``overrides``), ``out`` and, when present, ``only``
     (sample indices to run alone), ``no_lambda``, ``no_figures``, ``quiet``, ``group_by``
-    (names of grid axes) and ``attack_free``.
+    (names of grid axes), ``attack_free``, ``detection`` and ``calibrate`` (false alarms per
+    hour; implies ``detection``).
     """
     from cartpend_ros.experiment import parse_override
     from cartpend_ros.sweep.stats import group_axes
@@ -58,6 +59,11 @@ def run_sweep(args: Any) -> int:
     t0 = time.perf_counter()
     exps = validate(design, indices)  # every sample, before any work (ConfigError: exit 2)
     t_validate = time.perf_counter() - t0
+    if (getattr(args, 'calibrate', None) is not None and not getattr(args, 'attack_free', False)
+            and all(e.fdi_attacker.attack.type != 'none' for e in exps)):
+        msg = (f'--calibrate {args.calibrate:g}: no attack-free run to calibrate on (add '
+               '--attack-free, or samples with fdi_attacker.attack.type=none)')
+        raise InputError(msg)
     from cartpend_ros.core import compile_notice
 
     if (notice := compile_notice()) and not quiet:
@@ -111,13 +117,25 @@ def _sweep_into(args: Any, design: Design, indices: list[int], exps: list[Experi
             write_table(tables / f'sample_{r.index:06d}.csv', r.columns)
             r.columns = None  # written: do not hold every table in memory
 
+    calibrate = getattr(args, 'calibrate', None)
+    detection = bool(getattr(args, 'detection', False)) or calibrate is not None
     results, facts = run_samples(list(zip(indices, exps, strict=True)),
                                  scheduler=client, keep_tables=keep,
                                  with_lambda=not getattr(args, 'no_lambda', False),
-                                 progress=not quiet, on_result=on_result)
+                                 progress=not quiet, on_result=on_result, detection=detection)
     sim_s = sum(e.n_steps() * e.dt for e in exps)
+    twins: list[SampleResult] = []
     if getattr(args, 'attack_free', False):
-        sim_s += _attack_free_ratios(results, indices, exps, client, args, quiet, facts)
+        sim_s += _attack_free_ratios(results, indices, exps, client, args, quiet, facts,
+                                     twins, detection)
+    extra: list[str] = []
+    if detection:
+        from cartpend_ros.sweep.detection import write_detection
+
+        det = write_detection(outdir, exps, results, twins, calibrate_rate=calibrate,
+                              figures=not getattr(args, 'no_figures', False))
+        extra = det['markdown']
+        facts['detection'] = {'file': 'detection.json', 'roc': 'roc.csv'}
     group_by = getattr(args, 'group_by', None) or None
     facts.update({'validate_s': t_validate, 'simulated_s': sim_s,
                   'sim_s_per_wall_s': sim_s / facts['wall_s'] if facts['wall_s'] > 0 else None,
@@ -131,7 +149,7 @@ def _sweep_into(args: Any, design: Design, indices: list[int], exps: list[Experi
             checks.append(graph_check(i, exps[j], outdir / 'graph' / f'sample_{i:06d}'))
         except BaseException as exc:
             write_outputs(outdir, design, results, facts, checks, argv=sys.argv,
-                          group_by=group_by)
+                          group_by=group_by, extra_summary=extra)
             from cartpend_ros.graph import Interrupted
 
             if isinstance(exc, Interrupted):  # the supervisor's SIGINT/SIGTERM
@@ -143,7 +161,8 @@ def _sweep_into(args: Any, design: Design, indices: list[int], exps: list[Experi
                   f'{c.max_abs_diff:.3g}{", " + c.worst_column if c.worst_column else ""}): '
                   f'{c.message.splitlines()[0] if c.message else ""}', file=sys.stderr)
     write_outputs(outdir, design, results, facts, checks, argv=sys.argv,
-                  figures=not getattr(args, 'no_figures', False), group_by=group_by)
+                  figures=not getattr(args, 'no_figures', False), group_by=group_by,
+                  extra_summary=extra)
     n_failed = sum(r.failed for r in results)
     if not quiet:
         rate = facts['sim_s_per_wall_s'] or math.nan
@@ -158,24 +177,28 @@ def _sweep_into(args: Any, design: Design, indices: list[int], exps: list[Experi
 
 def _attack_free_ratios(results: list[SampleResult], indices: list[int],
                         exps: list[Experiment], client: Any, args: Any, quiet: bool,
-                        facts: dict[str, Any]) -> float:
-    """Run every sample again with the attack off and add the ratios to its metrics; returns
-    the simulated seconds of those runs."""
+                        facts: dict[str, Any], twins: list[SampleResult] | None = None,
+                        detection: bool = False) -> float:
+    """Run every sample again with the attack off and add the ratios to its metrics (the
+    runs themselves into ``twins``); returns the simulated seconds of those runs."""
     from cartpend_ros.experiment import attack_free
     from cartpend_ros.sweep.output import RATIO_SUFFIX
     from cartpend_ros.sweep.stats import with_ratios
 
     if not quiet:
         print('sweep: the same samples without the attack (--attack-free)', file=sys.stderr)
-    twins = [attack_free(e) for e in exps]
-    free, free_facts = run_samples(list(zip(indices, twins, strict=True)), scheduler=client,
+    free_exps = [attack_free(e) for e in exps]
+    free, free_facts = run_samples(list(zip(indices, free_exps, strict=True)),
+                                   scheduler=client,
                                    with_lambda=not getattr(args, 'no_lambda', False),
-                                   progress=not quiet)
+                                   progress=not quiet, detection=detection)
+    if twins is not None:
+        twins.extend(free)
     with_ratios(results, free, RATIO_SUFFIX)
     facts['attack_free'] = {'wall_s': free_facts['wall_s'],
                             'failed': sum(f.failed for f in free)}
     facts['wall_s'] += free_facts['wall_s']
-    return float(sum(e.n_steps() * e.dt for e in twins))
+    return float(sum(e.n_steps() * e.dt for e in free_exps))
 
 
 def _peak_rss_mb() -> float:

@@ -176,9 +176,11 @@ def _statistics_md(design: Design, results: Sequence[SampleResult], metrics: Seq
 def write_outputs(outdir: Path, design: Design, results: Sequence[SampleResult],
                   facts: Mapping[str, Any], checks: Sequence[GraphCheck] = (), *,
                   argv: Sequence[str] | None = None, figures: bool = True,
-                  group_by: Sequence[str] | None = None) -> dict[str, Any]:
+                  group_by: Sequence[str] | None = None, extra_summary: Sequence[str] = ()
+                  ) -> dict[str, Any]:
     """Write samples.csv, statistics.csv, figures/, summary.md and sweep.json into ``outdir``
-    (``group_by``: the group axes of the statistics, :mod:`cartpend_ros.sweep.stats`);
+    (``group_by``: the group axes of the statistics, :mod:`cartpend_ros.sweep.stats`;
+    ``extra_summary``: lines of a further summary.md section, e.g. the detection's);
     returns the sweep.json document."""
     from cartpend_ros.analysis.sweep_plots import write_figures
     from cartpend_ros.sweep.stats import LEVEL, group_axes, statistics, statistics_csv
@@ -192,8 +194,10 @@ def write_outputs(outdir: Path, design: Design, results: Sequence[SampleResult],
     t1 = time.perf_counter()
     figs = write_figures(design, results, outdir / 'figures') if figures else []
     t2 = time.perf_counter()
-    (outdir / 'summary.md').write_text(summary_md(design, results, facts, figs, checks, outdir,
-                                                  group_by=group_by), encoding='utf-8')
+    summary = summary_md(design, results, facts, figs, checks, outdir, group_by=group_by)
+    if extra_summary:
+        summary = summary.rstrip('\n') + '\n' + '\n'.join(extra_summary) + '\n'
+    (outdir / 'summary.md').write_text(summary, encoding='utf-8')
     doc: dict[str, Any] = {
         'design': design.to_json(),
         'only': facts.get('only'),
