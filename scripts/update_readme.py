@@ -8,6 +8,7 @@ A block is the text between ``<!-- BEGIN name -->`` and ``<!-- END name -->``; i
 - ``parameters``: the table of docs/parameters.md (itself generated from core/params.py);
 - ``metrics``: the tables of docs/metrics.md;
 - ``paper_study``: docs/paper_study.md (scripts/reproduce_paper.py);
+- ``detection``: docs/detection.md (scripts/detection_study.py), when it exists;
 - ``topics``: the topic table, from the graph's declaration (cartpend_ros/core/topology.py);
 - ``bench``: bench/results.md (make bench), when it exists.
 """
@@ -47,6 +48,9 @@ def sources() -> dict[str, str]:
         'metrics': _strip_title((REPO / 'docs' / 'metrics.md').read_text()),
         'paper_study': _after_first_table((REPO / 'docs' / 'paper_study.md').read_text()),
     }
+    detection = REPO / 'docs' / 'detection.md'
+    if detection.exists():
+        out['detection'] = _after_first_table(detection.read_text())
     bench = REPO / 'bench' / 'results.md'
     if bench.exists():
         out['bench'] = bench.read_text().strip() + '\n'
