@@ -136,32 +136,32 @@ def detector_config(exp: Experiment) -> DetectorConfig:
     """The detector of ``exp``: its ``attack_detector`` section."""
     from cartpend_ros.core.detection import DetectorConfig
 
-    section = getattr(exp, 'attack_detector', None)
-    if isinstance(section, DetectorConfig):
-        return section
-    from_experiment = getattr(DetectorConfig, 'from_experiment', None)
-    if section is not None and from_experiment is not None:
-        cfg: DetectorConfig = from_experiment(exp)
-        return cfg
-    return DetectorConfig()
+    return DetectorConfig.of(exp)
 
 
 def detection_of_run(columns: Mapping[str, np.ndarray], exp: Experiment
                      ) -> tuple[DetectionResult, dict[str, float]] | None:
-    """The detector over a run table and its metrics (:func:`detection_metrics`); None when
-    the experiment's detector is disabled.
+    """The detector of a run table and its metrics (:func:`detection_metrics`): the table's
+    detector columns when it has them (what the ``attack_detector`` node published, or what
+    ``simulate`` computed with the same function), else the detector run over the table's
+    inputs; None when the experiment's detector is disabled.
 
     Raises
     ------
     InputError
         The table lacks a column the detector reads.
     """
-    from cartpend_ros.core.detection import detect
+    from cartpend_ros.core.columns import DETECTOR_COLUMNS
+    from cartpend_ros.core.detection import detect, recorded_detection
 
     cfg = detector_config(exp)
     if not cfg.enabled:
         return None
-    result = detect(columns, exp, cfg)
+    recorded = all(c in columns for c in DETECTOR_COLUMNS) and bool(
+        np.isfinite(np.asarray(columns['detector_z'], dtype=np.float64)).any())
+    # what the node published (a bag's table) or the core computed (simulate's), else the
+    # detector run over the table's inputs now
+    result = recorded_detection(columns, exp) if recorded else detect(columns, exp, cfg)
     return result, detection_metrics(result, columns, exp)
 
 

@@ -106,10 +106,10 @@ def run_chunk(items: Sequence[tuple[int, Experiment]], *, keep_tables: bool = Fa
     settle = [default_settle_time(e.n_steps() * float(e.dt)) for e in exps]
     record: list[str] | None = None if keep_tables else []
     if detection and record is not None:
-        from cartpend_ros.sweep.detection import detector_columns
+        from cartpend_ros.sweep.detection import detector_inputs
 
         n_w = {_n_weights(e) for e in exps}  # one recorded set for every group of the chunk
-        record = detector_columns(n_w.pop()) if len(n_w) == 1 else None
+        record = detector_inputs(n_w.pop()) if len(n_w) == 1 else None
     results = simulate_batch(exps, record=record, with_lambda=with_lambda, settle_times=settle)
     out: list[SampleResult] = []
     redo: list[int] = []

@@ -2,7 +2,7 @@
 ROC curves and delay distributions per attack class, and thresholds for a false-alarm rate.
 
 Per sample (in :func:`~cartpend_ros.sweep.backends.run_chunk`, beside the streamed metrics):
-the chunk records the columns the detector reads (:func:`detector_columns`), runs the
+the chunk records the columns the detector reads (:func:`detector_inputs`), runs the
 detector of the sample's ``attack_detector`` section over them (the same per-step function
 as the ``attack_detector`` node) and keeps only
 
@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     from cartpend_ros.sweep.backends import SampleResult
 
 
-def detector_columns(n_weights: int) -> list[str]:
+def detector_inputs(n_weights: int) -> list[str]:
     """The run-table columns the detector reads (and ``attack_active``, the window)."""
     from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, w_hat_name
 
@@ -63,7 +63,7 @@ def detect_sample(columns: Mapping[str, np.ndarray], exp: Experiment
     from cartpend_ros.analysis.detection import attack_window, detection_metrics
     from cartpend_ros.core.detection import detect
 
-    d = detect(columns, exp, detector_config(exp))
+    d = detect(columns, exp, detector_config(exp))  # the compiled detector over the inputs
     n = int(d.z.size)
     window = attack_window(columns, exp, n)
     stats = {t: getattr(d, t) for t in TESTS}
