@@ -52,7 +52,7 @@ def _fmt(v: object, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return '—'
     if isinstance(v, float):
-        return f'{v:.{digits}g}'
+        return '0' if abs(v) < 1e-12 else f'{v:.{digits}g}'
     return str(v)
 
 
@@ -173,18 +173,23 @@ def render(rows: list[dict[str, str]], doc: dict[str, object], held: dict[str, o
                      f'{_fmt(h.get("hours"))} h) | '  # type: ignore
                      f'{"yes" if h.get("inside_calibration_interval") else "no"} |')  # type: ignore
     lines += ['', f'Detection at the calibrated thresholds, per attack class ({a.runs} runs '
-              'each; rate with its 95 % Wilson interval; delays in s among the detected runs):',
-              '', '| attack | test | detected | median delay | 90th pct | mean delay [95 %] |',
-              '|---|---|---|---:|---:|---|']
+              'each; rate with its 95 % Wilson interval; "by chance": the share a test alarms '
+              'inside the window from false alarms alone, 1 - exp(-rate T_window); delays in s '
+              'among the detected runs):',
+              '', '| attack | test | detected | by chance | median delay | 90th pct | mean delay '
+              '[95 %] |', '|---|---|---|---:|---:|---:|---|']
+    window_h = a.duration / 2 / 3600.0
     for label in attacked:
         for test, c in cal.items():
             if c['threshold'] is None:
                 continue
             r = nearest(rows, test, label, float(c['threshold']))  # type: ignore[arg-type]
+            chance = 1.0 - math.exp(-float(c['rate']) * window_h)  # type: ignore[arg-type]
             lines.append(
                 f'| {label} | `{test}` | {_fmt(float(r["detection_rate"]))} '
                 f'[{_fmt(float(r["detection_rate_lo"]))}, '
-                f'{_fmt(float(r["detection_rate_hi"]))}] | {_fmt(float(r["delay_median"]))} | '
+                f'{_fmt(float(r["detection_rate_hi"]))}] | {_fmt(chance, 2)} | '
+                f'{_fmt(float(r["delay_median"]))} | '
                 f'{_fmt(float(r["delay_p90"]))} | {_fmt(float(r["delay_mean"]))} '
                 f'[{_fmt(float(r["delay_mean_lo"]))}, {_fmt(float(r["delay_mean_hi"]))}] |')
     noise = ', '.join(f'{v:g}' for v in NOISE)

@@ -190,7 +190,8 @@ ROC_COLUMNS = ('test', 'label', 'threshold', 'false_rate', 'false_rate_lo', 'fal
 
 def delay_summary(delays_s: F64, level: float = 0.95) -> tuple[float, float, float, float,
                                                                  float]:
-    """(median, p90, mean, mean lo, mean hi) of detection delays in s (NaN when empty)."""
+    """(median, p90, mean, mean lo, mean hi) of detection delays in s (NaN when empty; the
+    t interval's lower end clipped at 0)."""
     if delays_s.size == 0:
         return (math.nan,) * 5
     med = float(np.median(delays_s))
@@ -200,7 +201,7 @@ def delay_summary(delays_s: F64, level: float = 0.95) -> tuple[float, float, flo
         return med, p90, mean, math.nan, math.nan
     se = float(np.std(delays_s, ddof=1)) / math.sqrt(delays_s.size)
     q = _t_ppf(1.0 - (1.0 - level) / 2.0, delays_s.size - 1)
-    return med, p90, mean, mean - q * se, mean + q * se
+    return med, p90, mean, max(0.0, mean - q * se), mean + q * se  # a delay is >= 0
 
 
 def false_rates(negatives: Sequence[RunDetection], test: str

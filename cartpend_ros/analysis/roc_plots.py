@@ -101,9 +101,11 @@ def _col(rows: Sequence[Mapping[str, object]], key: str) -> np.ndarray:
 
 def roc_figure(rows: Sequence[Mapping[str, object]], path: Path,
                configured: Mapping[str, float | None] | None = None,
-               options: FigureOptions | None = None) -> Path:
+               options: FigureOptions | None = None,
+               calibrated: Mapping[str, float | None] | None = None) -> Path:
     """Per test, detection rate against false alarms per hour as the threshold varies, one
-    curve per attack class (95 % Wilson band); the configured threshold marked."""
+    curve per attack class (95 % Wilson band); the configured threshold marked (open circle),
+    and the calibrated one (cross)."""
     opts = figure_options() if options is None else options
     with styled(opts):
         fig, axes = _canvas(1, len(TESTS), (11.0, 3.8))
@@ -118,10 +120,11 @@ def roc_figure(rows: Sequence[Mapping[str, object]], path: Path,
                 ax.fill_between(x, _col(mine, 'detection_rate_lo'),
                                 _col(mine, 'detection_rate_hi'), color=f'C{i}', alpha=0.15,
                                 lw=0)
-                h = (configured or {}).get(test)
-                if h:
-                    j = int(np.argmin(np.abs(np.log(_col(mine, 'threshold') / h))))
-                    ax.plot(x[j], det[j], 'o', color=f'C{i}', ms=5, mfc='none')
+                for marks, style in ((configured, 'o'), (calibrated, 'x')):
+                    h = (marks or {}).get(test)
+                    if h:
+                        j = int(np.argmin(np.abs(np.log(_col(mine, 'threshold') / h))))
+                        ax.plot(x[j], det[j], style, color=f'C{i}', ms=6, mfc='none')
             ax.set_xscale('log')
             ax.set_ylim(-0.03, 1.03)
             ax.set_xlabel('false alarms per hour')
@@ -130,8 +133,9 @@ def roc_figure(rows: Sequence[Mapping[str, object]], path: Path,
         handles, labels = axes[0, 0].get_legend_handles_labels()
         if handles:
             fig.legend(handles, labels, loc='outside right upper', fontsize='small')
-        fig.suptitle('ROC: detection rate against false-alarm rate (open circle: configured '
-                     'threshold; a zero rate drawn at the left edge)', fontsize='medium')
+        fig.suptitle('ROC: detection rate against false-alarm rate (circle: configured '
+                     'threshold; cross: calibrated; a zero rate drawn at the left edge)',
+                     fontsize='medium')
         path.parent.mkdir(parents=True, exist_ok=True)
         return save_figure(fig, path, opts)
 

@@ -114,7 +114,8 @@ def write_detection(outdir: Path, exps: Sequence[Experiment], results: Sequence[
     if figures and rows and negatives:  # without negatives there is no false-alarm axis
         from cartpend_ros.analysis.roc_plots import delay_figure, roc_figure
 
-        figs.append(roc_figure(rows, outdir / 'figures' / 'roc.png', configured))
+        figs.append(roc_figure(rows, outdir / 'figures' / 'roc.png', configured,
+                               calibrated={t: c.threshold for t, c in cal.items()}))
         if positives:
             figs.append(delay_figure(rows, outdir / 'figures' / 'detection_delay.png',
                                      configured))
