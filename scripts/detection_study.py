@@ -48,6 +48,10 @@ def _classes() -> list[str]:
     return [c for c in CLASSES if c in ATTACK_TYPES]
 
 
+def _f(v: object) -> float:
+    return float(v)  # type: ignore[arg-type]
+
+
 def _fmt(v: object, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return '—'
@@ -88,9 +92,10 @@ def shown(cmd: list[str]) -> str:
     return ' \\\n    '.join(parts)
 
 
-def nearest(rows: list[dict[str, str]], test: str, label: str, h: float) -> dict[str, str]:
+def nearest(rows: list[dict[str, object]], test: str, label: str, h: float
+            ) -> dict[str, object]:
     mine = [r for r in rows if r['test'] == test and r['label'] == label]
-    return min(mine, key=lambda r: abs(math.log(float(r['threshold']) / h)))
+    return min(mine, key=lambda r: abs(math.log(float(r['threshold']) / h)))  # type: ignore
 
 
 def main() -> int:
@@ -116,20 +121,73 @@ def main() -> int:
         held = _heldout(held_dir, cal)
         (out / 'detection').mkdir(parents=True, exist_ok=True)
         (out / 'figures').mkdir(parents=True, exist_ok=True)
-        shutil.copy(roc_dir / 'roc.csv', out / 'detection' / 'roc.csv')
         shutil.copy(roc_dir / 'detection.json', out / 'detection' / 'detection.json')
         (out / 'detection' / 'heldout.json').write_text(json.dumps(held, indent=2) + '\n')
-        for stem in ('roc', 'detection_delay'):
-            src = roc_dir / 'figures' / f'{stem}.png'
-            if src.exists():
-                dst = 'detection_roc.png' if stem == 'roc' else 'detection_delay.png'
-                shutil.copy(src, out / 'figures' / dst)
         with (roc_dir / 'roc.csv').open() as f:
-            rows = list(csv.DictReader(f))
+            rows: list[dict[str, object]] = list(csv.DictReader(f))
+    t0 = time.perf_counter()
+    covert = covert_rows(a) if _has_covert() else []
+    rows += covert
+    if covert:
+        classes = [*classes, COVERT_LABEL]
+    wall += time.perf_counter() - t0
+    _write_rows(out / 'detection' / 'roc.csv', rows)
+    from cartpend_ros.analysis.roc_plots import delay_figure, roc_figure
+
+    calibrated = {t: c['threshold'] for t, c in cal.items()}
+    roc_figure(rows, out / 'figures' / 'detection_roc.png', None,
+               calibrated=calibrated)
+    delay_figure(rows, out / 'figures' / 'detection_delay.png', None)
     text = render(rows, doc, held, classes, a, cmd, held_cmd, wall + held_wall)
     (out / 'detection.md').write_text(text)
     print(f'wrote {out / "detection.md"} ({wall + held_wall:.0f} s)', file=sys.stderr)
     return 0
+
+
+COVERT_LABEL = 'bias + covert'
+
+
+def _has_covert() -> bool:
+    try:
+        from cartpend_ros.core.params import SENSOR_ATTACK_TYPES  # type: ignore[attr-defined]
+    except ImportError:
+        return False
+    return 'covert' in SENSOR_ATTACK_TYPES
+
+
+def covert_rows(a: argparse.Namespace) -> list[dict[str, object]]:
+    """The covert attack (a bias of MAGNITUDE N on the actuator, the nominal model's response
+    to it subtracted from the measurements) against the same attack-free runs as the sweep
+    (seeds 0 ... runs-1, the same setting), through the sweep's own chunks."""
+    from cartpend_ros.analysis.roc import roc_rows
+    from cartpend_ros.experiment import load_experiment
+    from cartpend_ros.sweep.backends import run_samples
+
+    base = {'plant.sensor_noise': list(NOISE), 'plant.disturbance.type': 'noise',
+            'plant.disturbance.amplitude': DISTURBANCE,
+            'fdi_attacker.attack.magnitude': MAGNITUDE,
+            'fdi_attacker.attack.start': a.duration / 2, 'duration': a.duration}
+    free = [load_experiment(REPO / 'config' / 'paper.yaml',
+                            overrides={**base, 'seed': s, 'fdi_attacker.attack.type': 'none'})
+            for s in range(a.runs)]
+    cov = [load_experiment(REPO / 'config' / 'paper.yaml',
+                           overrides={**base, 'seed': s, 'fdi_attacker.attack.type': 'bias',
+                                      'fdi_attacker.sensor_attack.type': 'covert'})
+           for s in range(a.runs)]
+    neg, _ = run_samples(list(enumerate(free)), with_lambda=False, detection=True)
+    pos, _ = run_samples(list(enumerate(cov)), with_lambda=False, detection=True)
+    return roc_rows([r.detection for r in neg if r.detection is not None],
+                    [r.detection for r in pos if r.detection is not None], COVERT_LABEL)
+
+
+def _write_rows(path: Path, rows: list[dict[str, object]]) -> None:
+    from cartpend_ros.analysis.roc import ROC_COLUMNS
+
+    with path.open('w', newline='') as f:
+        w = csv.DictWriter(f, fieldnames=list(ROC_COLUMNS), lineterminator='\n')
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
 
 
 def _heldout(held_dir: Path, cal: dict[str, dict[str, object]]) -> dict[str, object]:
@@ -157,7 +215,7 @@ def _heldout(held_dir: Path, cal: dict[str, dict[str, object]]) -> dict[str, obj
     return out
 
 
-def render(rows: list[dict[str, str]], doc: dict[str, object], held: dict[str, object],
+def render(rows: list[dict[str, object]], doc: dict[str, object], held: dict[str, object],
            classes: list[str], a: argparse.Namespace, cmd: list[str], held_cmd: list[str],
            wall: float) -> str:
     cal: dict[str, dict[str, object]] = doc['calibration']  # type: ignore[assignment]
@@ -186,12 +244,12 @@ def render(rows: list[dict[str, str]], doc: dict[str, object], held: dict[str, o
             r = nearest(rows, test, label, float(c['threshold']))  # type: ignore[arg-type]
             chance = 1.0 - math.exp(-float(c['rate']) * window_h)  # type: ignore[arg-type]
             lines.append(
-                f'| {label} | `{test}` | {_fmt(float(r["detection_rate"]))} '
-                f'[{_fmt(float(r["detection_rate_lo"]))}, '
-                f'{_fmt(float(r["detection_rate_hi"]))}] | {_fmt(chance, 2)} | '
-                f'{_fmt(float(r["delay_median"]))} | '
-                f'{_fmt(float(r["delay_p90"]))} | {_fmt(float(r["delay_mean"]))} '
-                f'[{_fmt(float(r["delay_mean_lo"]))}, {_fmt(float(r["delay_mean_hi"]))}] |')
+                f'| {label} | `{test}` | {_fmt(_f(r["detection_rate"]))} '
+                f'[{_fmt(_f(r["detection_rate_lo"]))}, '
+                f'{_fmt(_f(r["detection_rate_hi"]))}] | {_fmt(chance, 2)} | '
+                f'{_fmt(_f(r["delay_median"]))} | '
+                f'{_fmt(_f(r["delay_p90"]))} | {_fmt(_f(r["delay_mean"]))} '
+                f'[{_fmt(_f(r["delay_mean_lo"]))}, {_fmt(_f(r["delay_mean_hi"]))}] |')
     noise = ', '.join(f'{v:g}' for v in NOISE)
     lines += ['', f'Setting: config/paper.yaml, sensor noise std [{noise}] (m, rad, m/s, '
               f'rad/s), disturbance seeded noise of std {DISTURBANCE} N, runs of '

@@ -38,7 +38,7 @@ def node_command(name: str) -> list[str]:
         exe = Path(get_package_prefix('cartpend_ros')) / 'lib' / 'cartpend_ros' / name
         if exe.is_file():
             return [str(exe)]
-    except (ImportError, LookupError, ValueError):
+    except (ImportError, LookupError, ValueError, OSError):  # OSError: no AMENT_PREFIX_PATH
         pass
     return [sys.executable, '-m', f'cartpend_ros.nodes.{topology.node(name).module}']
 

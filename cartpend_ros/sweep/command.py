@@ -59,8 +59,10 @@ def run_sweep(args: Any) -> int:
     t0 = time.perf_counter()
     exps = validate(design, indices)  # every sample, before any work (ConfigError: exit 2)
     t_validate = time.perf_counter() - t0
+    from cartpend_ros.sweep.detection import attack_free_run
+
     if (getattr(args, 'calibrate', None) is not None and not getattr(args, 'attack_free', False)
-            and all(e.fdi_attacker.attack.type != 'none' for e in exps)):
+            and not any(attack_free_run(e) for e in exps)):
         msg = (f'--calibrate {args.calibrate:g}: no attack-free run to calibrate on (add '
                '--attack-free, or samples with fdi_attacker.attack.type=none)')
         raise InputError(msg)

@@ -68,7 +68,27 @@ def detect_sample(columns: Mapping[str, np.ndarray], exp: Experiment
     window = attack_window(columns, exp, n)
     stats = {t: getattr(d, t) for t in TESTS}
     return (detection_metrics(d, columns, exp),
-            run_detection(stats, window, float(exp.dt), exp.fdi_attacker.attack.type))
+            run_detection(stats, window, float(exp.dt), attack_label(exp)))
+
+
+def _sensor_type(exp: Experiment) -> str:
+    sensor = getattr(exp.fdi_attacker, 'sensor_attack', None)
+    return 'none' if sensor is None else str(sensor.type)
+
+
+def attack_label(exp: Experiment) -> str:
+    """The attack class of a run: the actuator attack's type, ``+ sensor <type>`` when the
+    measurements are attacked too (``bias + covert``)."""
+    sensor = _sensor_type(exp)
+    att = exp.fdi_attacker.attack.type
+    if sensor == 'none':
+        return att
+    return f'{att} + {sensor}' if sensor == 'covert' else f'{att} + sensor {sensor}'
+
+
+def attack_free_run(exp: Experiment) -> bool:
+    """Neither the actuator nor the measurements attacked."""
+    return exp.fdi_attacker.attack.type == 'none' and _sensor_type(exp) == 'none'
 
 
 def write_detection(outdir: Path, exps: Sequence[Experiment], results: Sequence[SampleResult],
@@ -80,7 +100,7 @@ def write_detection(outdir: Path, exps: Sequence[Experiment], results: Sequence[
     # same run), else its attack-free twin when there is one
     pairs = zip(exps, results, [*twins] if twins else [None] * len(results), strict=True)
     negatives = [n.detection for e, r, tw in pairs
-                 if (n := r if e.fdi_attacker.attack.type == 'none' else tw) is not None
+                 if (n := r if attack_free_run(e) else tw) is not None
                  and n.detection is not None and not n.failed]
     positives: dict[str, list[RunDetection]] = {}
     for r in results:
