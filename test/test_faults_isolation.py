@@ -80,7 +80,7 @@ def test_a_run_listens_on_loopback_only(tmp_path: Path) -> None:
     try:
         wait_running(rundir)
         pids = {'supervisor': proc.pid, **run_pids(rundir)}
-        assert len(pids) == 5
+        assert len(pids) == 6  # the supervisor and its five nodes
         sockets = {name: bound_addresses(pid) for name, pid in pids.items()}
     finally:
         proc.send_signal(signal.SIGINT)
