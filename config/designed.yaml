@@ -205,6 +205,43 @@ fdi_attacker:
       rbf_centers: [0.0, 0.0, 0.0, 0.0]  # -
       # rbf: width b
       rbf_width: 1.0  # -
+    sensor_attack:
+      # none: no sensor attack (the controller reads the sensors itself); the actuator library (nn,
+      # bias, ramp, sine, scale, noise, replay, dos, resonant, worst_case, stealthy) on each
+      # component, weighted by channels; covert: subtract the nominal linear model's response to
+      # the actuator attack (needs fdi_attacker.attack; channels unused)
+      type: none  # nn | bias | ramp | sine | scale | noise | replay | dos | none | resonant | worst_case | stealthy | covert
+      # nn: attack weights W (in the unit of each attacked component)
+      W: [-0.2, -0.5, -0.07, 0.1]  # -
+      # nn: modelling error delta_f (constant, in the unit of each component)
+      delta_f: 0.0  # -
+      # in the unit of each attacked component (m, rad, m/s, rad/s): bias: s; ramp: slope per s;
+      # sine, resonant: amplitude; noise: std; worst_case: the bound |s|; stealthy: the final bias;
+      # scale: factor k, y_c = y + channels (k - 1) y (-)
+      magnitude: 1.0  # -
+      # sine: angular frequency
+      frequency: 1.0  # rad/s
+      # resonant: phase of the sine
+      phase: 0.0  # rad
+      # stealthy: the largest growth of s, per s
+      rate: 0.1  # -
+      # the attack is active for start <= t_k < stop
+      start: 0.0  # s
+      # end of the active window; -1 = until the end of the run
+      stop: -1.0  # s
+      # replay: replays the command of shift seconds earlier
+      shift: 5.0  # s
+      # dos: hold the last applied force, or apply zero
+      dos_mode: hold  # hold | zero
+      # attacker activation Psi (model.md section 3)
+      psi: tanh  # tanh | logistic | rbf
+      # rbf: centres, flat, 4 numbers per centre
+      rbf_centers: [0.0, 0.0, 0.0, 0.0]  # -
+      # rbf: width b
+      rbf_width: 1.0  # -
+      # weight of the attack on each measured component (x, theta, x_dot, theta_dot): y_c,i = y_i +
+      # channels_i s_i; 0 leaves it unchanged
+      channels: [1.0, 0.0, 0.0, 0.0]  # -
     # the command messages intercepted on /effort_cmd and forwarded on /effort: joint_state (the
     # graph, joined with the state by stamp); float64_multi_array (ros2_control commands, one
     # value per joint) or float64: a plain man in the middle, message k is step k

@@ -124,6 +124,38 @@ CASES = [
          ['sim', 'good.yaml', '--set', 'seed=!!python/object/apply:os.system [touch PWNED]',
           '--out', 'out'], 'tag', {'good.yaml': GOOD}),
     # -- other arguments -------------------------------------------------------------------------
+    # -- the sensor channel and the covert attack (issue 14) ------------------------------------
+    Case('sensor-attack-bad-type', ['sim', 'good.yaml', '--set',
+                                    'fdi_attacker.sensor_attack.type=evil', '--out', 'o'],
+         'fdi_attacker.sensor_attack.type', {'good.yaml': GOOD}),
+    Case('covert-on-the-actuator', ['sim', 'good.yaml', '--set', 'fdi_attacker.attack.type=covert',
+                                    '--out', 'o'], 'fdi_attacker.attack.type',
+         {'good.yaml': GOOD}),
+    Case('covert-without-an-actuator-attack',
+         ['sim', 'good.yaml', '--set', 'fdi_attacker.sensor_attack.type=covert', '--set',
+          'fdi_attacker.attack.type=none', '--out', 'o'], 'fdi_attacker.sensor_attack.type',
+         {'good.yaml': GOOD}),
+    Case('sensor-attack-channels-length',
+         ['sim', 'good.yaml', '--set', 'fdi_attacker.sensor_attack.channels=[1.0, 0.0]',
+          '--out', 'o'], 'fdi_attacker.sensor_attack.channels', {'good.yaml': GOOD}),
+    Case('sensor-attack-channels-nan',
+         ['sim', 'good.yaml', '--set', 'fdi_attacker.sensor_attack.channels=[1.0, .nan, 0.0, 0.0]',
+          '--out', 'o'], 'fdi_attacker.sensor_attack.channels', {'good.yaml': GOOD}),
+    Case('sensor-attack-start-not-multiple',
+         ['sim', 'good.yaml', '--set', 'fdi_attacker.sensor_attack.type=bias', '--set',
+          'fdi_attacker.sensor_attack.start=0.0005', '--out', 'o'],
+         'fdi_attacker.sensor_attack.start', {'good.yaml': GOOD}),
+    Case('sensor-attack-stop-before-start',
+         ['sim', 'good.yaml', '--set', 'fdi_attacker.sensor_attack.start=0.5', '--set',
+          'fdi_attacker.sensor_attack.stop=0.2', '--out', 'o'],
+         'fdi_attacker.sensor_attack.stop', {'good.yaml': GOOD}),
+    Case('sensor-attack-weights-length',
+         ['sim', 'good.yaml', '--set', 'fdi_attacker.sensor_attack.W=[0.1, 0.2]', '--out', 'o'],
+         'fdi_attacker.sensor_attack.W', {'good.yaml': GOOD}),
+    Case('sensor-attack-on-a-plain-mitm',
+         ['sim', 'good.yaml', '--set', 'fdi_attacker.sensor_attack.type=bias', '--set',
+          'fdi_attacker.interface=float64', '--out', 'o'], 'fdi_attacker.sensor_attack.type',
+         {'good.yaml': GOOD}),
     Case('unknown-subcommand', ['frobnicate', 'good.yaml'], 'frobnicate'),
     Case('bad-mode', ['run', 'good.yaml', '--mode', 'fast'], 'fast', {'good.yaml': GOOD}),
     Case('negative-duration', ['sim', 'good.yaml', '--duration', '-1.0'], '-1.0',
@@ -235,6 +267,31 @@ def test_node_with_a_bad_params_file_exits_2(tmp_path: Path, node: str, case: st
     assert culprit in lines[0]
     assert _tree(tmp_path) == before
     assert not (tmp_path / 'PWNED').exists()
+
+
+SENSOR_ATTACK = 'fdi_attacker:\n  ros__parameters:\n    sensor_attack.type: bias\n'
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(('files', 'remap', 'culprit'), [
+    ((SENSOR_ATTACK,), [], '-r joint_states:=joint_states_attacked'),
+    ((), ['-r', 'joint_states:=joint_states_attacked'], 'drop the remap'),
+], ids=['sensor-attack-without-the-remap', 'remap-without-a-sensor-attack'])
+def test_controller_whose_remap_and_sensor_attack_disagree_exits_2(
+        tmp_path: Path, files: tuple[str, ...], remap: list[str], culprit: str) -> None:
+    args = ['--params-file', str(PAPER)]
+    for i, text in enumerate(files):
+        (tmp_path / f'extra{i}.yaml').write_text(text)
+        args += ['--params-file', f'extra{i}.yaml']
+    before = _tree(tmp_path)
+    proc = subprocess.run([str(BIN / 'ismc_controller'), '--ros-args', *args, *remap],
+                          cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=120,
+                          check=False)
+    lines = [ln for ln in proc.stderr.strip().splitlines() if 'compiling' not in ln]
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1 and lines[0].startswith('error: '), proc.stderr
+    assert culprit in lines[0]
+    assert _tree(tmp_path) == before
 
 
 @pytest.mark.ros

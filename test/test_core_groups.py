@@ -28,7 +28,8 @@ DURATION = 0.3
 RBF_CENTRES = (0.0, 0.0, 0.0, 0.0, 0.5, 0.7, 0.3, -0.1)  # two centres
 # The paper experiment with the attack starting after step 0 (so that what an attack holds from
 # before its window, dos_mode, shows).
-BASE = {'duration': DURATION, 'fdi_attacker.attack.start': 0.05}
+BASE = {'duration': DURATION, 'fdi_attacker.attack.start': 0.05,
+        'fdi_attacker.sensor_attack.start': 0.05}
 # Choices and bools that only the ROS 2 graph reads (simulate is lockstep and never misses a
 # command): they cannot change a simulation, and the test checks that they do not.
 # the graph's own choices: realtime scheduling, the safe action of a plant that misses

@@ -80,6 +80,32 @@ VARIANTS: dict[str, tuple[str, dict[str, object]]] = {
                               'ismc_controller.w_bound': 0.5, 'ismc_controller.w_leakage': 0.2,
                               'ismc_controller.delta_r_max': 1.0,
                               'ismc_controller.weight_law': 'gradient'}),
+    'sensor_bias': ('paper', {'fdi_attacker.sensor_attack.type': 'bias',
+                              'fdi_attacker.sensor_attack.magnitude': 0.05,
+                              'fdi_attacker.sensor_attack.channels': (1.0, 0.0, 0.0, -2.0),
+                              'fdi_attacker.sensor_attack.start': 0.2}),
+    'sensor_replay_noise': ('paper', {'fdi_attacker.sensor_attack.type': 'replay',
+                                      'fdi_attacker.sensor_attack.shift': 0.1,
+                                      'fdi_attacker.sensor_attack.start': 0.3,
+                                      'fdi_attacker.sensor_attack.channels': (1.0, 1.0, 1.0, 1.0),
+                                      'plant.sensor_noise': (1e-3, 0.0, 0.0, 0.0), 'seed': 3}),
+    'sensor_nn_rbf': ('paper', {'fdi_attacker.sensor_attack.type': 'nn',
+                                'fdi_attacker.sensor_attack.psi': 'rbf',
+                                'fdi_attacker.sensor_attack.rbf_centers': RBF8,
+                                'fdi_attacker.sensor_attack.W': (0.01, -0.02),
+                                'fdi_attacker.sensor_attack.channels': (1.0, 0.5, 0.0, 0.0),
+                                'fdi_attacker.attack.type': 'worst_case'}),
+    'sensor_noise_attack': ('paper', {'fdi_attacker.sensor_attack.type': 'noise',
+                                      'fdi_attacker.sensor_attack.magnitude': 0.01,
+                                      'fdi_attacker.sensor_attack.channels': (0.0, 1.0, 0.0, 1.0),
+                                      'seed': 7}),
+    'covert_hardware': ('designed', {'fdi_attacker.attack.type': 'sine',
+                                     'fdi_attacker.attack.magnitude': 20.0,
+                                     'fdi_attacker.attack.start': 0.2,
+                                     'fdi_attacker.sensor_attack.type': 'covert',
+                                     'plant.force_limit': 40.0, 'plant.delay_steps': 2,
+                                     'plant.substeps': 2,
+                                     'plant.sensor_noise': (1e-3, 1e-3, 0.0, 0.0), 'seed': 2}),
 }
 
 
@@ -100,14 +126,16 @@ def run_steppers(exp: Experiment, n_steps: int) -> tuple[dict[str, np.ndarray], 
         x = plant.x.copy()
         y = plant.measure(k).copy()
         applied[k] = previous
+        # the sensor attack: /joint_states_attacked k (y_c,k), when there is one
+        yc = att.sense(k, y).copy() if att.senses else y
         # controller: /effort_cmd k, /ismc/state k, /reference k (r_k and T(t_k))
-        tau_cmd, T = ctrl.step(k, t, y)
+        tau_cmd, T = ctrl.step(k, t, yc)
         r = ctrl.ref.r.copy()
         out = ctrl.out.copy()
         w_hat = ctrl.w_hat.copy()
         ctrl.advance_reference(T)
         # attacker: /effort k and /attack/signal k
-        sigma, active = att.step(k, y, r, tau_cmd)
+        sigma, active = att.step(k, yc, r, tau_cmd)
         tau = tau_cmd + sigma
         # plant: integrate over [t_k, t_(k+1)) with tau_tilde_k held
         plant.advance(k, t, tau)
@@ -123,6 +151,7 @@ def run_steppers(exp: Experiment, n_steps: int) -> tuple[dict[str, np.ndarray], 
                'tau_3': out[O_TAU3], 'effort_applied': plant.applied,
                'saturated': float(plant.saturated)}
         row.update({f'{c}_meas': v for c, v in zip(STATE_COLUMNS, y, strict=True)})
+        row.update({f'{c}_ctrl': v for c, v in zip(STATE_COLUMNS, yc, strict=True)})
         row.update(zip(STATE_COLUMNS, x, strict=True))
         row.update(zip(REFERENCE_COLUMNS, r, strict=True))
         row.update({f'w_hat_{i + 1}': w for i, w in enumerate(w_hat)})

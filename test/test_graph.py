@@ -190,3 +190,31 @@ def test_graph_with_the_hardware_and_the_controller_options_equals_simulate(
     differ = [name for name, col in offline.items()
               if not np.array_equal(graph[name], col, equal_nan=True)]
     assert not differ, differ
+
+
+def test_graph_with_a_covert_attack_on_both_channels_equals_simulate(tmp_path: Path) -> None:
+    """Issue 14, items 2 and 3: the attacker on the measurement path too (the sensor hop,
+    /joint_states_attacked, the controller's joint_states remapped onto it), a covert attack
+    (a sine on the actuator, the nominal model's response to it subtracted from what the
+    controller receives) with sensor noise, saturation and delay, through the real graph, bit
+    for bit; the bag records the hop and the experiment that ran."""
+    from cartpend_ros.analysis.bag import read_bag
+
+    exp = load_experiment(REPO / 'config' / 'designed.yaml', {
+        'duration': 1.5, 'seed': 5,
+        'plant.force_limit': 25.0, 'plant.delay_steps': 3, 'plant.substeps': 2,
+        'plant.sensor_noise': [1e-3, 2e-3, 0.01, 0.0],
+        'fdi_attacker.attack.type': 'sine', 'fdi_attacker.attack.magnitude': 30.0,
+        'fdi_attacker.attack.frequency': 4.0, 'fdi_attacker.attack.start': 0.3,
+        'fdi_attacker.sensor_attack.type': 'covert'}, name='covert')
+    graph = _graph_table(exp, tmp_path / 'covert')
+    offline = simulate(exp).columns
+    assert np.any(offline['saturated'] != 0.0)
+    assert not np.array_equal(offline['x_ctrl'], offline['x_meas'])
+    differ = [name for name, col in offline.items()
+              if not np.array_equal(graph[name], col, equal_nan=True)]
+    assert not differ, differ
+    data = read_bag(tmp_path / 'covert' / 'bag')
+    assert data.experiment is not None
+    assert data.experiment.fdi_attacker.sensor_attack.type == 'covert'
+    assert '/joint_states_attacked' in (tmp_path / 'covert' / 'bag' / 'metadata.yaml').read_text()

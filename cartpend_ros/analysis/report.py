@@ -46,6 +46,13 @@ def describe_experiment(exp: Experiment) -> list[str]:
     if att.type != 'none' and (att.start > 0.0 or att.stop >= 0.0):
         stop = 'the end' if att.stop < 0.0 else f'{att.stop:g} s'
         attack += f', active from {att.start:g} s to {stop}'
+    sens = exp.fdi_attacker.sensor_attack
+    if sens.type == 'covert':
+        attack += ('; on the sensors: `covert` (the nominal model\'s response to σ '
+                   'subtracted from what the controller receives)')
+    elif sens.type != 'none':
+        attack += (f'; on the sensors: `{sens.type}`, magnitude {sens.magnitude:g}, channels '
+                   f'{_vec(sens.channels)}')
     if ctrl.control == 'state_feedback':
         controller = f'plain state feedback τ_cmd = T + C e, C = {_vec(ctrl.C)}'
     elif ctrl.control == 'lqr':

@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 from cartpend_ros.core.activations import Activation, make_activation, psi_eval
 from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.model import error_system
-from cartpend_ros.core.params import ATTACK_TYPES, Experiment
+from cartpend_ros.core.params import ATTACK_TYPES, AttackParams, Experiment
 from cartpend_ros.core.signals import STREAM_ATTACK, noise_sequence
 
 F64 = NDArray[np.float64]
@@ -86,9 +86,12 @@ class AttackSetup(NamedTuple):
     as0: F64
 
 
-def pack_attack(exp: Experiment) -> AttackSetup:
-    """Pack the attack parameters of ``exp``."""
-    a = exp.fdi_attacker.attack
+def pack_attack(exp: Experiment, a: AttackParams | None = None,
+                what: str = 'fdi_attacker.attack') -> AttackSetup:
+    """Pack the attack parameters of ``exp`` (``a``: another attack of the library, e.g. the
+    sensor channel's, named ``what`` in messages)."""
+    if a is None:
+        a = exp.fdi_attacker.attack
     dt_ns = exp.dt_ns
     act = make_activation(a.psi, a.rbf_centers, a.rbf_width)
     n = act.n
@@ -112,7 +115,7 @@ def pack_attack(exp: Experiment) -> AttackSetup:
     shift = round(a.shift * 1e9) // dt_ns
     if a.type == 'replay' and shift < 1:
         # the ring buffer would have no slot (k % 0 inside the compiled loop)
-        msg = f'fdi_attacker.attack.shift = {a.shift:g} s is shorter than dt = {dt_ns / 1e9:g} s'
+        msg = f'{what}.shift = {a.shift:g} s is shorter than dt = {dt_ns / 1e9:g} s'
         raise InputError(msg)
     ap[Q_SHIFT] = shift
     ap[Q_DOSZERO] = 1.0 if a.dos_mode == 'zero' else 0.0

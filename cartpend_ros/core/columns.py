@@ -29,6 +29,8 @@ SIM_EXTRA_COLUMNS: tuple[str, ...] = (
     'effort_applied',  # the force the actuator applied over [t_k, t_k + dt], N
     'saturated',  # 1 when the actuator's force limit clipped the command of step k
     'x_meas', 'theta_meas', 'x_dot_meas', 'theta_dot_meas',  # y_k, what the sensors measured
+    # y_c,k, what the controller received: y_k unless fdi_attacker.sensor_attack changed it
+    'x_ctrl', 'theta_ctrl', 'x_dot_ctrl', 'theta_dot_ctrl',
 )
 """Columns after the weights that the loop (and the graph's bag) always has."""
 
@@ -92,4 +94,5 @@ EXTRA_TAU_3 = SIM_EXTRA_COLUMNS.index('tau_3')
 EXTRA_EFFORT_APPLIED = SIM_EXTRA_COLUMNS.index('effort_applied')
 EXTRA_SATURATED = SIM_EXTRA_COLUMNS.index('saturated')
 EXTRA_MEASURED = tuple(SIM_EXTRA_COLUMNS.index(f'{c}_meas') for c in STATE_COLUMNS)
+EXTRA_RECEIVED = tuple(SIM_EXTRA_COLUMNS.index(f'{c}_ctrl') for c in STATE_COLUMNS)
 N_EXTRA = len(SIM_EXTRA_COLUMNS)

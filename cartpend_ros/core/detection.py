@@ -3,8 +3,8 @@
 The defender knows the nominal model (2), the command it sent and the measurements it received;
 it does not know the attack sigma, the disturbance omega or the plant's true state. Per step k
 (model.md section 6), with y_k the measured plant state the controller receives (the run
-table's ``*_meas`` columns; equal to the plant state x_k without sensor models), r_k the
-reference-model state and tau_cmd,k the command:
+table's ``*_ctrl`` columns: ``*_meas`` unless a sensor attack changed them; equal to the plant
+state x_k without sensor models), r_k the reference-model state and tau_cmd,k the command:
 
 =============  =========================================================================
 residual       r_k = y_k - (Phi y_(k-1) + Gamma tau_cmd,(k-1)), (4,); r_0 = 0 (no y_(-1))
@@ -459,10 +459,14 @@ class DetectionResult:
 
 
 def measured_columns(columns: Mapping[str, np.ndarray]) -> tuple[str, ...]:
-    """The columns of y_k in a run table: ``x_meas ...`` when present, else the state x_k
-    (tables written before the sensor model, where y_k = x_k)."""
-    meas = tuple(f'{c}_meas' for c in STATE_COLUMNS)
-    return meas if all(c in columns for c in meas) else STATE_COLUMNS
+    """The columns of y_k, what the controller received, in a run table: ``x_ctrl ...`` (after
+    a sensor attack, fdi_attacker.sensor_attack) when present, else ``x_meas ...``, else the
+    state x_k (tables written before the sensor model, where y_k = x_k)."""
+    for suffix in ('_ctrl', '_meas'):
+        cols = tuple(f'{c}{suffix}' for c in STATE_COLUMNS)
+        if all(c in columns for c in cols):
+            return cols
+    return STATE_COLUMNS
 
 
 def _inputs(columns: Mapping[str, np.ndarray], exp: Experiment

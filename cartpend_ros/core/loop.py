@@ -14,9 +14,11 @@ is :func:`simulate_batch` of one (one lane).
 Per step k (t_k = k dt_ns / 1e9, from the integer step):
 
 1. the sensors measure y_k of the plant state x_k (:mod:`~cartpend_ros.core.hardware`; y_k =
-   x_k by default); e_k = y_k - r_k (measured state minus reference-model state);
+   x_k by default), a sensor attack turns it into y_c,k (:mod:`~cartpend_ros.core.
+   sensor_attacks`; y_k by default); e_k = y_c,k - r_k (received state minus reference);
 2. the controller advances to t_k and computes u_k; tau_cmd = T(t_k) + u_k (feed-forward);
-3. the attacker computes sigma_k from e_k; the plant receives tau_tilde = tau_cmd + sigma_k,
+3. the attacker computes sigma_k from e_k (and the covert attack's model takes sigma_k);
+   the plant receives tau_tilde = tau_cmd + sigma_k,
    and its actuator applies tau_k (delay, saturation, rate limit; tau_tilde by default);
 4. the plant integrates over [t_k, t_k + dt] with RK4, tau_k and omega_k held (omega from the
    true state); the reference model advances the same way with T(t_k) held.
@@ -55,6 +57,7 @@ from cartpend_ros.core.columns import (
     EXTRA_EFFORT_APPLIED,
     EXTRA_LAMBDA_MIN,
     EXTRA_MEASURED,
+    EXTRA_RECEIVED,
     EXTRA_REFERENCE_INPUT,
     EXTRA_SATURATED,
     EXTRA_TAU_1,
@@ -72,7 +75,6 @@ from cartpend_ros.core.hardware import (
     actuator_force,
     pack_hardware,
     sensor_noise,
-    sensor_reading,
 )
 from cartpend_ros.core.ismc import (
     BLK_W,
@@ -100,6 +102,13 @@ from cartpend_ros.core.metric_rules import (
 )
 from cartpend_ros.core.model import LINEAR, MODEL_CODES, plant_coefficients, rk4_lanes
 from cartpend_ros.core.params import Experiment
+from cartpend_ros.core.sensor_attacks import (
+    S_STRUCTURAL,
+    SQ_ON,
+    covert_advance,
+    measure_lanes,
+    pack_sensor_attack,
+)
 from cartpend_ros.core.signals import (
     disturbance,
     disturbance_noise,
@@ -141,7 +150,7 @@ LANES = 32  # experiments a thread steps together (controller_lanes vectorizes a
 
 # Where the loop finds a recorded column: the time, a row of the plant state X or of the
 # reference state R, of the controller's outputs or state, or one of its per-lane arrays.
-K_T, K_X, K_R, K_OUT, K_CS, K_CMD, K_TAU, K_SIG, K_TT, K_ACT, K_Y, K_APP, K_SAT = range(13)
+K_T, K_X, K_R, K_OUT, K_CS, K_CMD, K_TAU, K_SIG, K_TT, K_ACT, K_Y, K_APP, K_SAT, K_YC = range(14)
 
 
 @njit(cache=True)
@@ -150,13 +159,15 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
                AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64, NA: F64,
                ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
                OUT: F64, FAILED: NDArray[np.int64], stream: bool, k_settle: int, WREF: F64,
-               ETA: F64, OUTACC: F64, HP: F64, HS: F64, NS: F64) -> None:
+               ETA: F64, OUTACC: F64, HP: F64, HS: F64, NS: F64, SP: F64, SS: F64,
+               SN: F64) -> None:
     """Run the experiments (lanes) b = 0 ... nb-1 side by side, step by step; write the
     selected columns ``sel`` of each row into OUT[b] (n_steps, len(sel)) and, if ``stream``,
     the metrics' accumulator (:mod:`~cartpend_ros.core.streaming`; settled rows from
     ``k_settle``, the attacker's W in WREF[b], eta in ETA[b]) into OUTACC[b]. HP, HS and NS
     are the sensors' and the actuator's parameters, states and noise draws
-    (:mod:`~cartpend_ros.core.hardware`).
+    (:mod:`~cartpend_ros.core.hardware`), SP, SS and SN the sensor attack's
+    (:mod:`~cartpend_ros.core.sensor_attacks`).
 
     The arguments before ``PC`` hold for every lane; so do the slots ``P_STRUCTURAL`` of CP
     and ``Q_STRUCTURAL`` of AP, read from the first lane. Per-experiment arrays have the
@@ -175,10 +186,12 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     E = np.empty((4, nb))
     sense = HP[0, H_SENSE] != 0.0
     act = HP[0, H_ACT] != 0.0
-    ET = np.empty((4, nb)) if sense else E  # the true error (E is the measured one)
+    satt = SP[0, SQ_ON] != 0.0
+    ET = np.empty((4, nb)) if sense or satt else E  # the true error (E: the received one)
     Y = np.empty((4, nb))
+    YC = np.empty((4, nb))
+    S5 = np.empty((5, 4))
     e = np.empty(4)
-    y = np.empty(4)
     hout = np.zeros(2)
     APP = np.zeros(nb)
     SAT = np.zeros(nb)
@@ -225,6 +238,8 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     for i in range(4):
         kind[c_x + EXTRA_MEASURED[i]] = K_Y if sense else K_X
         index[c_x + EXTRA_MEASURED[i]] = i
+        kind[c_x + EXTRA_RECEIVED[i]] = K_YC if satt else (K_Y if sense else K_X)
+        index[c_x + EXTRA_RECEIVED[i]] = i
     for x, o in ((EXTRA_DELTA_R_HAT, O_DR), (EXTRA_LAMBDA_MIN, O_LMIN), (EXTRA_TAU_1, O_TAU1),
                  (EXTRA_TAU_2, O_TAU2), (EXTRA_TAU_3, O_TAU3)):
         kind[c_x + x] = K_OUT
@@ -260,21 +275,7 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
         t = (k * dt_ns) / 1e9
         if same_ref:
             T0 = reference_input(RP[0], t)
-        if sense:
-            for b in range(nb):
-                for i in range(4):
-                    e[i] = X[i, b]
-                sensor_reading(k, e, HP[b], NS[b], y)
-                for i in range(4):
-                    Y[i, b] = y[i]
-            for i in range(4):
-                for b in range(nb):
-                    E[i, b] = Y[i, b] - R[i, b]
-                    ET[i, b] = X[i, b] - R[i, b]
-        else:
-            for i in range(4):
-                for b in range(nb):
-                    E[i, b] = X[i, b] - R[i, b]
+        measure_lanes(k, X, R, HP, NS, SP, SS, SN, sense, satt, Y, YC, E, ET, S5)
         controller_lanes(k, E, CP, ckind, CCENT, CWIDTH, CS, SC, COUT, LW, with_lambda)
         for b in range(nb):
             if FAILED[b] >= 0:
@@ -292,6 +293,8 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             else:
                 attack_step(k, e, tau_cmd, noise, AP[b], akind[b], ACENT[b], AWIDTH[b], AST[b],
                             apsi, aout)
+            if satt:
+                covert_advance(aout[0], SP[b], SS[b])
             tau = tau_cmd + aout[0]
             wd = disturbance(DP[b], t, ET[0, b], ND[b, k] if k < nd else 0.0)
             if not np.isfinite(tau) or not np.isfinite(COUT[O_S, b]):
@@ -330,6 +333,9 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             elif kd == K_Y:
                 for b in range(nb):
                     OUT[b, k, j] = Y[ix, b]
+            elif kd == K_YC:
+                for b in range(nb):
+                    OUT[b, k, j] = YC[ix, b]
             else:
                 L = CMD if kd == K_CMD else (TAU if kd == K_TAU else (
                     SIG if kd == K_SIG else (TT if kd == K_TT else (
@@ -371,7 +377,8 @@ def _run_many(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, P
               AP: F64, akind: NDArray[np.int64], ACENT: F64, AWIDTH: F64, AST: F64, NA: F64,
               ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
               OUT: F64, FAILED: NDArray[np.int64], stream: bool, k_settle: int, WREF: F64,
-              ETA: F64, OUTACC: F64, HP: F64, HS: F64, NS: F64, lanes: int) -> None:
+              ETA: F64, OUTACC: F64, HP: F64, HS: F64, NS: F64, SP: F64, SS: F64, SN: F64,
+              lanes: int) -> None:
     n_exp = PC.shape[0]
     n_tiles = (n_exp + lanes - 1) // lanes
     for tile in prange(n_tiles):
@@ -383,13 +390,14 @@ def _run_many(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, P
                    ACENT[b0:b1], AWIDTH[b0:b1], AST[b0:b1], NA[b0:b1], ND[b0:b1],
                    SAMEPSI[b0:b1], with_lambda, sel, OUT[b0:b1], FAILED[b0:b1], stream,
                    k_settle, WREF[b0:b1], ETA[b0:b1], OUTACC[b0:b1], HP[b0:b1], HS[b0:b1],
-                   NS[b0:b1])
+                   NS[b0:b1], SP[b0:b1], SS[b0:b1], SN[b0:b1])
 
 
 # The per-experiment arrays and scalars of _Prepared that _run_many takes, each stacked along a
 # leading batch axis for a group (so their shapes are part of the group's key).
 _ARRAYS = ('pc', 'dp', 'nc', 'rp', 'x0', 'cp', 'ccent', 'cwidth', 'cs', 'ap', 'akind', 'acent',
-           'awidth', 'ast', 'na', 'nd', 'same_psi', 'wref', 'eta', 'hp', 'hs', 'ns')
+           'awidth', 'ast', 'na', 'nd', 'same_psi', 'wref', 'eta', 'hp', 'hs', 'ns', 'sp', 'ss',
+           'sn')
 
 
 class _Prepared:
@@ -427,11 +435,13 @@ class _Prepared:
         self.nd = disturbance_noise(exp, n_steps)
         self.hp, self.hs = pack_hardware(exp)
         self.ns = sensor_noise(exp, n_steps)
+        self.sp, self.ss, self.sn = pack_sensor_attack(exp, n_steps)
         self.group = (n_steps, exp.dt_ns, MODEL_CODES[plant.model], plant.substeps,
                       ctrl.act.kind)
         self.key = (self.group, tuple(float(self.cp[i]) for i in P_STRUCTURAL),
                     tuple(float(self.ap[i]) for i in Q_STRUCTURAL),
                     tuple(float(self.hp[i]) for i in H_STRUCTURAL),
+                    tuple(float(self.sp[i]) for i in S_STRUCTURAL),
                     tuple(np.shape(getattr(self, a)) for a in _ARRAYS))
 
 
@@ -470,7 +480,7 @@ def _columns_selection(n: int, record: Sequence[str] | None
     names = [c for c in wanted if c in loop]
     if det:  # the detector's inputs (core/detection.py), kept until it has run
         from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, weight_columns
-        need = (*(f'{c}_meas' for c in STATE_COLUMNS), *REFERENCE_COLUMNS, 'effort_cmd',
+        need = (*(f'{c}_ctrl' for c in STATE_COLUMNS), *REFERENCE_COLUMNS, 'effort_cmd',
                 *weight_columns(n))
         names += [c for c in need if c not in names]
     return names, np.array([loop.index(c) for c in names], dtype=np.int64), det, wanted
@@ -539,7 +549,7 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
                   st['ccent'], st['cwidth'], st['cs'], st['ap'], st['akind'], st['acent'],
                   st['awidth'], st['ast'], st['na'], st['nd'], st['same_psi'], lam, sel, out,
                   failed, stream, k_settle, st['wref'], st['eta'], acc, st['hp'], st['hs'],
-                  st['ns'], LANES)
+                  st['ns'], st['sp'], st['ss'], st['sn'], LANES)
         for b, (i, prep) in enumerate(members):
             f = int(failed[b])
             cols = _with_detector(prep.exp, {name: out[b, :, j] for j, name in enumerate(names)},

@@ -28,6 +28,9 @@ PLANT_MODELS = ('linear', 'nonlinear')
 ACTIVATIONS = ('tanh', 'logistic', 'rbf')
 ATTACK_TYPES = ('nn', 'bias', 'ramp', 'sine', 'scale', 'noise', 'replay', 'dos', 'none',
                 'resonant', 'worst_case', 'stealthy')
+SENSOR_ATTACK_TYPES = (*ATTACK_TYPES, 'covert')
+"""The sensor channel's attacks: the actuator's library, applied per state component, and
+covert (Smith 2011), the nominal model's response to the actuator attack subtracted."""
 CONTROLS = ('ismc', 'state_feedback', 'lqr', 'smc')
 
 
@@ -54,6 +57,7 @@ def param(
     choices : allowed strings.
     length : fixed list length (int), or the name of a rule checked across fields
         (``'n_ctrl'``: the controller's feature count, ``'n_att'``: the attacker's,
+        ``'n_sens'``: the sensor attack's,
         ``'rbf'``: a whole multiple of 4, ``'any'``).
     """
     meta = {'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi, 'lo_open': lo_open,
@@ -250,10 +254,40 @@ class AttackParams:
 
 
 @dataclass(frozen=True)
+class SensorAttackParams(AttackParams):
+    """The FDI attack on the measurement path: the attacker republishes /joint_states with
+    y_c,i = y_i + channels_i s_i, s_i the attack of the library on component i (in the unit of
+    that component), or, for covert, y_c = y - dx with dx the nominal model's response to the
+    actuator attack (core/sensor_attacks.py)."""
+
+    type: str = param('none', doc='none: no sensor attack (the controller reads the sensors '
+                      'itself); the actuator library (nn, bias, ramp, sine, scale, noise, replay, '
+                      'dos, resonant, worst_case, stealthy) on each component, weighted by '
+                      'channels; covert: subtract the nominal linear model\'s response to the '
+                      'actuator attack (needs fdi_attacker.attack; channels unused)',
+                      choices=SENSOR_ATTACK_TYPES)
+    W: tuple[float, ...] = param((-0.2, -0.5, -0.07, 0.1), doc='nn: attack weights W (in the '
+                                 'unit of each attacked component)', length='n_sens')
+    delta_f: float = param(0.0, doc='nn: modelling error delta_f (constant, in the unit of each '
+                           'component)')
+    magnitude: float = param(1.0, doc='in the unit of each attacked component (m, rad, m/s, '
+                             'rad/s): bias: s; ramp: slope per s; sine, resonant: amplitude; '
+                             'noise: std; worst_case: the bound |s|; stealthy: the final bias; '
+                             'scale: factor k, y_c = y + channels (k - 1) y (-)')
+    rate: float = param(0.1, doc='stealthy: the largest growth of s, per s', lo=0.0,
+                        lo_open=True)
+    channels: tuple[float, ...] = param((1.0, 0.0, 0.0, 0.0), doc='weight of the attack on '
+                                        'each measured component (x, theta, x_dot, theta_dot): '
+                                        'y_c,i = y_i + channels_i s_i; 0 leaves it unchanged',
+                                        length=4)
+
+
+@dataclass(frozen=True)
 class AttackerParams:
     """The fdi_attacker node."""
 
     attack: AttackParams = field(default_factory=AttackParams)
+    sensor_attack: SensorAttackParams = field(default_factory=SensorAttackParams)
     interface: str = param('joint_state', doc='the command messages intercepted on '
                            f'{EFFORT_CMD.name} and forwarded on {EFFORT.name}: joint_state (the '
                            'graph, joined with the state by stamp); float64_multi_array '

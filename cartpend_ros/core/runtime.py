@@ -37,6 +37,12 @@ from cartpend_ros.core.ismc import (
 )
 from cartpend_ros.core.model import LINEAR, MODEL_CODES, plant_coefficients, rk4_step
 from cartpend_ros.core.params import Experiment
+from cartpend_ros.core.sensor_attacks import (
+    SQ_ON,
+    covert_advance,
+    pack_sensor_attack,
+    sensor_attack_step,
+)
 from cartpend_ros.core.signals import (
     disturbance,
     disturbance_noise,
@@ -62,6 +68,7 @@ class ReferenceModel:
         self.nc = plant_coefficients(exp.robot)
         self.rp = pack_reference(exp.reference)
         self.dt = exp.dt_ns / 1e9
+        self.dt_ns = exp.dt_ns
         self.r = np.zeros(4)
         self._k = np.empty(20)  # RK4 scratch
 
@@ -183,7 +190,9 @@ class ControllerRuntime:
 
 
 class AttackerRuntime:
-    """The FDI attacker: sigma_k from e_k and the intercepted tau_cmd,k."""
+    """The FDI attacker: sigma_k from e_k and the intercepted tau_cmd,k; on the measurement
+    path (``fdi_attacker.sensor_attack``, :attr:`senses`) y_c,k from y_k, with its own copy of
+    the reference model (r_k depends on time only: the same bits as the controller's)."""
 
     def __init__(self, exp: Experiment, n_steps: int) -> None:
         setup = pack_attack(exp)
@@ -194,6 +203,18 @@ class AttackerRuntime:
         self.psi = np.empty(max(self.act.n, 1))
         self.out = np.empty(2)
         self.e = np.empty(4)
+        self.sp, self.ss, self.sn = pack_sensor_attack(exp, n_steps)
+        self.senses = bool(self.sp[SQ_ON] != 0.0)
+        self.ref = ReferenceModel(exp)
+        self.yc = np.empty(4)
+        self._es = np.empty(4)
+
+    def sense(self, k: int, y: F64) -> F64:
+        """y_c,k, what the controller receives for the measured y_k (call once per step, in
+        order; a buffer, overwritten by the next call)."""
+        sensor_attack_step(k, y, self.ref.r, self.sp, self.ss, self.sn, self._es, self.yc)
+        self.ref.advance(self.ref.input(k * self.ref.dt_ns / 1e9))
+        return self.yc
 
     def step(self, k: int, x: F64, r: F64, tau_cmd: float) -> tuple[float, bool]:
         """Returns (sigma_k, active) for plant state x_k, reference state r_k and tau_cmd,k."""
@@ -201,4 +222,6 @@ class AttackerRuntime:
         n_k = float(self.noise[k]) if k < self.noise.shape[0] else 0.0
         attack_step(k, self.e, tau_cmd, n_k, self.ap, self.act.kind, self.act.centers,
                     self.act.width, self.ast, self.psi, self.out)
+        if self.senses:
+            covert_advance(float(self.out[0]), self.sp, self.ss)
         return float(self.out[0]), bool(self.out[1] != 0.0)

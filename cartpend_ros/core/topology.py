@@ -22,6 +22,13 @@ its other subscribers listen there (the attack detector), and the run-table colu
 first topic are read from the second. The attack detector and the recorder, which only
 observe, can be absent too (the detector's columns are then NaN).
 
+The sensor hop: a topic with a ``hop`` (``/joint_states_attacked``) exists only in a graph with
+``sensing`` (``fdi_attacker.sensor_attack`` set, an attacker present): its publisher (the
+attacker) republishes the topic it stands on (``/joint_states``) as the controller is to
+receive it, and the subscribers it takes over (the controller, the attack detector) have their
+subscription remapped onto it (``joint_states:=joint_states_attacked``). Without the hop it
+does not exist, and its run-table columns are read from the topic it stands on.
+
 Seats for outside nodes: a node with a ``contract`` (the controller, the attacker) can be
 *external*, its seat taken by a process that is not ours and speaks no handshake. Its presence is
 seen from the DDS graph only: it counts as a subscriber or publisher of the topics of its
@@ -142,6 +149,7 @@ class Topic:
     columns: tuple[Column, ...] = ()
     absent: float = math.nan
     standin: str | None = None
+    hop: tuple[str, tuple[str, ...]] | None = None  # (topic it stands on, subscribers it takes)
 
     @property
     def recorded(self) -> bool:
@@ -196,6 +204,17 @@ JOINT_STATES = Topic(
           Column('theta_meas', 'position', PENDULUM_JOINT),
           Column('x_dot_meas', 'velocity', CART_JOINT),
           Column('theta_dot_meas', 'velocity', PENDULUM_JOINT)))
+JOINT_STATES_ATTACKED = Topic(
+    '/joint_states_attacked', JOINT_STATE, DATA_QOS, ('fdi_attacker',),
+    ('ismc_controller', 'attack_detector', 'recorder'), 'step',
+    'only with fdi_attacker.sensor_attack: the state the controller receives, y_c,k (the '
+    f'attacker\'s {JOINT_STATES.name} k; the joint_states of the controller and the detector '
+    'remapped here), same fields',
+    _JS, (Column('x_ctrl', 'position', CART_JOINT),
+          Column('theta_ctrl', 'position', PENDULUM_JOINT),
+          Column('x_dot_ctrl', 'velocity', CART_JOINT),
+          Column('theta_dot_ctrl', 'velocity', PENDULUM_JOINT)),
+    hop=(JOINT_STATES.name, ('ismc_controller', 'attack_detector')))
 CLOCK_TOPIC = Topic('/clock', CLOCK, DATA_QOS, ('plant',), ('recorder',), 'step',
                     'simulation time t_k')
 REFERENCE = Topic(
@@ -272,9 +291,10 @@ PROGRESS = Topic('/recorder/progress', INT64_ARRAY, LATCHED_QOS, ('recorder',), 
                  'control', '[steps fully recorded, run] (lockstep flow control; run: the '
                  'run\'s identity)')
 
-TOPICS: tuple[Topic, ...] = (JOINT_STATES, CLOCK_TOPIC, REFERENCE, EFFORT_CMD, EFFORT,
-                             PLANT_STATE, ATTACK_SIGNAL, ISMC_STATE, DETECTOR_RESIDUAL,
-                             DETECTOR_ALARM, PLANT_STATUS, EXPERIMENT, READY, PROGRESS)
+TOPICS: tuple[Topic, ...] = (JOINT_STATES, JOINT_STATES_ATTACKED, CLOCK_TOPIC, REFERENCE,
+                             EFFORT_CMD, EFFORT, PLANT_STATE, ATTACK_SIGNAL, ISMC_STATE,
+                             DETECTOR_RESIDUAL, DETECTOR_ALARM, PLANT_STATUS, EXPERIMENT, READY,
+                             PROGRESS)
 """Every topic, in the order of the README's table and of a batch's ties in the bag."""
 # -- the seats -------------------------------------------------------------------------------
 PLANT = Node('plant', 'plant', 'plant', 'plant', 'critical',
@@ -284,7 +304,8 @@ CONTROLLER = Node('ismc_controller', 'controller', 'ismc_controller', 'controlle
                   'estimator', contract=(JOINT_STATES.name, EFFORT_CMD.name))
 ATTACKER = Node('fdi_attacker', 'attacker', 'fdi_attacker', 'attacker', 'critical',
                 'man in the middle on the effort path', optional=True,
-                bypass=(EFFORT_CMD.name, EFFORT.name), contract=(EFFORT_CMD.name, EFFORT.name))
+                bypass=(EFFORT_CMD.name, EFFORT.name),
+                contract=(EFFORT_CMD.name, EFFORT.name, JOINT_STATES_ATTACKED.name))
 DETECTOR = Node('attack_detector', 'detector', 'attack_detector', 'detector', 'background',
                 'residual tests on what the controller sees and sends (χ², CUSUM, |σ̂|); '
                 'observes only', optional=True)
@@ -330,6 +351,7 @@ class Graph:
 
     present: frozenset[str] = field(default_factory=lambda: frozenset(n.name for n in NODES))
     external: frozenset[str] = frozenset()
+    sensing: bool = False  # the sensor hop (see the module docstring)
 
     def __post_init__(self) -> None:
         for name in self.present:
@@ -345,20 +367,27 @@ class Graph:
             if name not in self.present:
                 msg = f'node {name} is left out: its seat cannot be external'
                 raise ValueError(msg)
+        for t in TOPICS:
+            if self.sensing and t.hop is not None and not all(p in self.present
+                                                              for p in t.publishers):
+                msg = f'{t.name} needs {", ".join(t.publishers)} in the graph'
+                raise ValueError(msg)
 
     @classmethod
     def of(cls, *, attacker: bool = True, recorder: bool = True,
            supervised: bool = True, external: Iterable[str] = (),
-           detector: bool | None = None) -> Graph:
+           detector: bool | None = None, sensing: bool = False) -> Graph:
         """The graph with or without the attacker, the recorder, the supervisor and the attack
         detector (default: with it unless a seat is external: an outside controller need not
-        publish the state it reads); the seats named in ``external`` taken by outside nodes."""
+        publish the state it reads); the seats named in ``external`` taken by outside nodes;
+        with the sensor hop if ``sensing`` (and an attacker)."""
         external = frozenset(external)
         if detector is None:
             detector = not external
         left_out = {ATTACKER.name: attacker, RECORDER.name: recorder,
                     SUPERVISOR.name: supervised, DETECTOR.name: detector}
-        return cls(frozenset(n.name for n in NODES if left_out.get(n.name, True)), external)
+        return cls(frozenset(n.name for n in NODES if left_out.get(n.name, True)), external,
+                   sensing and attacker)
 
     @classmethod
     def from_recorded(cls, topics: Iterable[str]) -> Graph:
@@ -372,7 +401,8 @@ class Graph:
             if not n.optional or any(t in got for t in own):
                 present.add(n.name)
         present.add(RECORDER.name)
-        return cls(frozenset(present))
+        hops = any(t.hop is not None and t.name in got for t in TOPICS)
+        return cls(frozenset(present), sensing=hops and ATTACKER.name in present)
 
     def has(self, name: str) -> bool:
         """Whether seat ``name`` is taken."""
@@ -387,7 +417,24 @@ class Graph:
         topic is in the contract of the outside node that took it."""
         return self.ours(name) or (name in self.external and topic_name in node(name).contract)
 
+    def exists(self, t: Topic) -> bool:
+        """Whether topic ``t`` is in this graph (a hop only with ``sensing``)."""
+        return t.hop is None or self.sensing
+
+    def subscribes_to(self, name: str, t: Topic) -> str | None:
+        """The topic node ``name``'s subscription declared on ``t`` reads in this graph
+        (another with the sensor hop), or None if it has none there."""
+        if name not in t.subscribers or not self.exists(t):
+            return None
+        if self.sensing:
+            for h in TOPICS:
+                if h.hop is not None and h.hop[0] == t.name and name in h.hop[1]:
+                    return h.name
+        return t.name
+
     def _publishers_of(self, t: Topic) -> list[str]:
+        if not self.exists(t):
+            return []
         out = [p for p in t.publishers if self._in_seat(p, t.name)]
         if t.standin is not None and not out and any(p in self.external for p in t.publishers):
             out.append(t.standin)
@@ -396,7 +443,7 @@ class Graph:
     def optional(self, t: Topic) -> bool:
         """Whether ``t`` may or may not come: an outside node's publication outside its contract
         that no node of ours stands in for (recorded if it comes, its columns NaN if not)."""
-        return (t.standin is None and not self._publishers_of(t)
+        return (self.exists(t) and t.standin is None and not self._publishers_of(t)
                 and any(p in self.external for p in t.publishers))
 
     def stands_in(self, name: str) -> tuple[Topic, ...]:
@@ -407,9 +454,10 @@ class Graph:
         """(subscribes, publishes): the topic names an outside node in seat ``name`` must
         subscribe to and publish in this graph (after the bypasses)."""
         n = node(name)
-        subs = [t.name for t in TOPICS if t.name in n.contract and name in t.subscribers]
+        subs = [to for t in TOPICS if t.name in n.contract
+                for to in [self.subscribes_to(name, t)] if to is not None]
         pubs = [self.resolve(t.name) for t in TOPICS
-                if t.name in n.contract and name in t.publishers]
+                if t.name in n.contract and name in t.publishers and self.exists(t)]
         return subs, pubs
 
     @cached_property
@@ -432,11 +480,15 @@ class Graph:
         return self.resolve(name)
 
     def remap_args(self, node_name: str) -> list[str]:
-        """ROS arguments (``-r from:=to``) that node ``node_name`` needs in this graph."""
+        """ROS arguments (``-r from:=to``) that node ``node_name`` needs in this graph: its
+        publishers onto a bypass, its subscriptions onto the sensor hop."""
         out: list[str] = []
         for t in TOPICS:
             if node_name in t.publishers and t.name in self.remaps:
                 out += ['-r', f'{t.name.lstrip("/")}:={self.remaps[t.name].lstrip("/")}']
+            to = self.subscribes_to(node_name, t)
+            if to is not None and to != t.name:
+                out += ['-r', f'{t.name.lstrip("/")}:={to.lstrip("/")}']
         return out
 
     def publishers(self, name: str) -> list[str]:
@@ -446,11 +498,17 @@ class Graph:
 
     def subscribers(self, name: str) -> list[str]:
         """Present nodes that subscribe to topic ``name`` (an outside one: by contract),
-        including those of a declared topic remapped onto it (:meth:`subscribes_on`)."""
+        including those of a declared topic remapped onto it (:meth:`subscribes_on`, the
+        sensor hop: :meth:`subscribes_to`)."""
         out: list[str] = []
         for t in TOPICS:
-            if self.subscribes_on(t.name) == name:
-                out += [s for s in t.subscribers if self._in_seat(s, name) and s not in out]
+            for s in t.subscribers:
+                to = self.subscribes_to(s, t)
+                if to == t.name:
+                    to = self.subscribes_on(t.name)
+                if to == name and s not in out and (self._in_seat(s, name)
+                                                    or self._in_seat(s, t.name)):
+                    out.append(s)
         return out
 
     def expected_subscribers(self, name: str) -> int:
@@ -513,8 +571,9 @@ class Graph:
         """
         out: dict[str, tuple[Topic, Column]] = {}
         for t in TOPICS:
+            on = self.resolve(t.name) if self.exists(t) or t.hop is None else t.hop[0]
             for c in t.columns_for(n_weights):
-                src = _find(self.resolve(t.name))
+                src = _find(on)
                 if src is not None and (self.publishers(src.name) or self.optional(src)):
                     out[c.column] = (src, c)
         return out

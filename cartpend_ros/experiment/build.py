@@ -15,6 +15,7 @@ from typing import Any
 
 from cartpend_ros.core.columns import REALTIME_COLUMNS, table_columns
 from cartpend_ros.core.params import Experiment, RobotParams, n_features, sliding_gain
+from cartpend_ros.core.topology import JOINT_STATES
 from cartpend_ros.experiment.errors import Where
 from cartpend_ros.experiment.limits import TABLE_BYTES
 from cartpend_ros.experiment.rcl import format_float
@@ -28,7 +29,8 @@ from cartpend_ros.experiment.schema import (
 __all__ = ['build_experiment', 'feature_default', 'with_defaults']
 
 # List-length rules across fields: the activation and centres that fix the number of features.
-_FEATURE_RULES = {'n_ctrl': 'ismc_controller', 'n_att': 'fdi_attacker.attack'}
+_FEATURE_RULES = {'n_ctrl': 'ismc_controller', 'n_att': 'fdi_attacker.attack',
+                  'n_sens': 'fdi_attacker.sensor_attack'}
 
 
 def feature_default(spec: ParamSpec, values: Mapping[str, object], where: Where) -> object:
@@ -115,16 +117,35 @@ def _cross_check(values: Mapping[str, object], where: Where) -> None:
         raise where.err('duration', f'{duration!r} s is shorter than one step (dt = {dt!r} s): '
                         f'write at least {format_float(dt)}')
     multiple('duration', duration)
-    start = typing.cast(float, values['fdi_attacker.attack.start'])
-    stop = typing.cast(float, values['fdi_attacker.attack.stop'])
-    multiple('fdi_attacker.attack.start', start)
-    if stop != -1.0:
-        if not stop > start:
-            raise where.err('fdi_attacker.attack.stop', f'expected -1 (until the end) or a time '
-                            f'after fdi_attacker.attack.start = {start!r} s, got {stop!r}')
-        multiple('fdi_attacker.attack.stop', stop)
-    multiple('fdi_attacker.attack.shift', typing.cast(float, values['fdi_attacker.attack.shift']))
+    for channel in ('attack', 'sensor_attack'):
+        prefix = f'fdi_attacker.{channel}'
+        start = typing.cast(float, values[f'{prefix}.start'])
+        stop = typing.cast(float, values[f'{prefix}.stop'])
+        multiple(f'{prefix}.start', start)
+        if stop != -1.0:
+            if not stop > start:
+                raise where.err(f'{prefix}.stop', f'expected -1 (until the end) or a time '
+                                f'after {prefix}.start = {start!r} s, got {stop!r}')
+            multiple(f'{prefix}.stop', stop)
+        multiple(f'{prefix}.shift', typing.cast(float, values[f'{prefix}.shift']))
+    _sensor_attack(values, where)
     _sliding_gain(values, where)
+
+
+def _sensor_attack(values: Mapping[str, object], where: Where) -> None:
+    """The sensor channel needs the graph's own interface (a stamped /joint_states hop), and
+    the covert attack an actuator attack to hide."""
+    kind = values['fdi_attacker.sensor_attack.type']
+    if kind == 'none':
+        return
+    interface = values['fdi_attacker.interface']
+    if interface != 'joint_state':
+        raise where.err('fdi_attacker.sensor_attack.type', f'{kind} needs '
+                        f'fdi_attacker.interface joint_state (the graph\'s stamped '
+                        f'{JOINT_STATES.name}), got {interface}')
+    if kind == 'covert' and values['fdi_attacker.attack.type'] == 'none':
+        raise where.err('fdi_attacker.sensor_attack.type', 'covert hides an actuator attack, '
+                        'but fdi_attacker.attack.type is none: set one (e.g. bias)')
 
 
 def _sliding_gain(values: Mapping[str, object], where: Where) -> None:

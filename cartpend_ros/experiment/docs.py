@@ -19,6 +19,8 @@ def _length_text(spec: ParamSpec) -> str:
         return f'{spec.length} values'
     return {'n_ctrl': 'one per controller feature (psi, rbf_centers)',
             'n_att': 'one per attacker feature (attack.psi, attack.rbf_centers)',
+            'n_sens': 'one per sensor-attack feature (sensor_attack.psi, '
+                      'sensor_attack.rbf_centers)',
             'rbf': '4 per centre', 'multisine': 'amplitudes and frequencies equally long',
             'any': 'at least one'}.get(str(spec.length), '') if spec.length else ''
 

@@ -10,8 +10,9 @@ __all__ = ['attack_free']
 
 
 def attack_free(exp: Experiment) -> Experiment:
-    """The same experiment with ``fdi_attacker.attack.type: none``: everything else unchanged
-    (the same e(0), uncertainties, gains, seed and noise), so that the difference is the
-    attack's effect."""
+    """The same experiment with ``fdi_attacker.attack.type: none`` and no sensor attack:
+    everything else unchanged (the same e(0), uncertainties, gains, seed and noise), so that
+    the difference is the attack's effect."""
     atk = replace(exp.fdi_attacker.attack, type='none')
-    return replace(exp, fdi_attacker=replace(exp.fdi_attacker, attack=atk))
+    sens = replace(exp.fdi_attacker.sensor_attack, type='none')
+    return replace(exp, fdi_attacker=replace(exp.fdi_attacker, attack=atk, sensor_attack=sens))

@@ -152,7 +152,7 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
         detector = exp.attack_detector.enabled and not external
     detector = bool(detector)
     graph = Graph.of(attacker=attacker, recorder=True, supervised=True, external=external,
-                     detector=detector)
+                     detector=detector, sensing=exp.fdi_attacker.sensor_attack.type != 'none')
     runtime = write_runtime_params(logs / RUNTIME_PARAMS, {
         '/**': {'graph.attacker': attacker, 'graph.name': exp.name, 'graph.supervised': True,
                 'graph.run_id': run_id, EXTERNAL: ','.join(sorted(graph.external)),

@@ -123,6 +123,7 @@ def recorded_experiment(exp: Experiment, announced: Mapping[str, Announcement],
                 flat[name] = value
     if not graph.has(topology.ATTACKER.name):
         flat['fdi_attacker.attack.type'] = 'none'
+        flat['fdi_attacker.sensor_attack.type'] = 'none'
     if not graph.has(topology.DETECTOR.name):
         flat['attack_detector.enabled'] = False
     return experiment_from_dict(flat, name=exp.name)

@@ -9,6 +9,11 @@ A command may be any JointState (the force: the effort named ``cart_slider``, el
 ``effort[0]``); in realtime, from an outside controller (``graph.external``), with any stamp: one
 that names no open step answers the latest state.
 
+With a sensor attack (``fdi_attacker.sensor_attack``) it also sits on the measurement path: it
+answers each ``/joint_states`` k at once with ``/joint_states_attacked`` k (y_c,k, from its own
+copy of the reference model; the controller's ``joint_states`` is remapped there), and the
+actuator attack of step k reads e_k from y_c,k, as the controller does.
+
 With ``interface: float64_multi_array`` or ``float64`` (ros2_control's forward_command_controller
 ``commands``, one value per joint, or a single force) it is a plain man in the middle for any
 graph: every command message received on ``/effort_cmd`` (remap it onto the controller's topic)
@@ -46,6 +51,7 @@ class AttackerNode(GraphNode):
         self.refs: dict[int, tuple[float, float, float, float]] = {}
         self.cmds: dict[int, float] = {}
         self.next_k = 0
+        self.sensed_k = 0  # the next /joint_states sample the sensor attack answers
         self.x = np.empty(4)
         self.r = np.empty(4)
         self.state_layout = codec(topology.JOINT_STATES)
@@ -53,6 +59,9 @@ class AttackerNode(GraphNode):
         self.cmd_layout = codec(topology.EFFORT_CMD)
         self.effort_layout = codec(topology.EFFORT)
         self.effort_pub = self.publisher(topology.EFFORT)
+        self.sensed_pub = (self.publisher(topology.JOINT_STATES_ATTACKED) if self.att.senses
+                           else None)
+        self.y = np.empty(4)
         self.signal_pub = self.publisher(topology.ATTACK_SIGNAL)
         # realtime, an outside controller: its commands may carry any stamp
         self.stamp_free = self.exp.mode == 'realtime' and any(
@@ -60,12 +69,27 @@ class AttackerNode(GraphNode):
         self.subs = [self.subscription(topology.JOINT_STATES, self.on_state),
                      self.subscription(topology.REFERENCE, self.on_reference),
                      self.subscription(topology.EFFORT_CMD, self.on_command)]
-        # Warm the compiled step up on a throwaway copy (see the controller).
-        AttackerRuntime(self.exp, 1).step(0, np.zeros(4), np.zeros(4), 0.0)
+        # Warm the compiled steps up on a throwaway copy (see the controller).
+        warm = AttackerRuntime(self.exp, 1)
+        warm.sense(0, np.zeros(4))
+        warm.step(0, np.zeros(4), np.zeros(4), 0.0)
         self.start_readiness()
 
     def on_state(self, data: bytes) -> None:
-        t_ns, p, v, _ = decode_joint_state(self.state_layout, data)
+        t_ns, p, v, eff = decode_joint_state(self.state_layout, data)
+        if self.sensed_pub is not None:
+            if self.exit_code is not None:
+                return
+            k = self.sensed_k
+            if t_ns != k * self.dt_ns:
+                self.finish(1, f'{topology.JOINT_STATES.name} stamped {t_ns} ns, expected step '
+                            f'{k} ({k * self.dt_ns} ns): a sample was lost or reordered')
+                return
+            self.y[:] = (p[0], p[1], v[0], v[1])
+            yc = self.att.sense(k, self.y).tolist()
+            self.sensed_k = k + 1
+            self.sensed_pub.publish(self.state_layout.encode(t_ns, yc[0:2], yc[2:4], eff))
+            p, v = yc[0:2], yc[2:4]
         self.states[t_ns] = (p[0], p[1], v[0], v[1])
         self.try_join()
 

@@ -207,7 +207,8 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
                               supervised=bool(self._runtime('graph.supervised', False)),
                               external=outside,
                               detector=(self.exp.attack_detector.enabled and not outside)
-                              if detector is None else bool(detector))
+                              if detector is None else bool(detector),
+                              sensing=self.exp.fdi_attacker.sensor_attack.type != 'none')
         self.n_steps = self.exp.n_steps()
         self._ready_checks: list[tuple[str, Callable[[], int], int]] = []
         self._ready_pub = self.create_publisher(String, topology.READY.name,

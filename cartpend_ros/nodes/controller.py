@@ -4,8 +4,10 @@ Answers each ``/joint_states`` sample k with ``/effort_cmd`` k and ``/ismc/state
 publishes ``/reference`` k+1 right after (the reference model depends on time only; step 0's
 goes out just before ``/effort_cmd`` 0), all computed by
 :class:`~cartpend_ros.core.runtime.ControllerRuntime` (the compiled step of the offline loop).
-Without an attacker, remap ``effort_cmd:=effort``. A non-finite command is never published:
-the node reports it and exits 1.
+Without an attacker, remap ``effort_cmd:=effort``; with a sensor attack
+(``fdi_attacker.sensor_attack``), ``joint_states:=joint_states_attacked`` (checked: the node
+refuses to start, exit 2, when the remap and the experiment disagree). A non-finite command
+is never published: the node reports it and exits 1.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from cartpend_ros.core import topology
+from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.runtime import ControllerRuntime
 from cartpend_ros.nodes.common import GraphNode, run_node
 from cartpend_ros.nodes.messages import codec, decode_joint_state
@@ -41,6 +44,15 @@ class ControllerNode(GraphNode):
         self.cmd_pub = self.publisher(topology.EFFORT_CMD)
         self.state_pub = self.publisher(topology.ISMC_STATE)
         self.js_sub = self.subscription(topology.JOINT_STATES, self.on_state)
+        hop = topology.JOINT_STATES_ATTACKED.name
+        if self.graph.sensing != self.js_sub.topic_name.endswith(hop):
+            kind = self.exp.fdi_attacker.sensor_attack.type
+            raise InputError(
+                f'fdi_attacker.sensor_attack.type is {kind}, so the controller reads {hop}: '
+                f'start it with -r {topology.JOINT_STATES.name[1:]}:={hop[1:]}'
+                if self.graph.sensing else
+                f'the controller subscribes {self.js_sub.topic_name}, but the experiment has no '
+                f'sensor attack (fdi_attacker.sensor_attack.type none): drop the remap')
         # Load the compiled step (numba cache) now, on a throwaway copy, not in the first
         # callback: the plant's watchdog would count it against plant.effort_timeout.
         ControllerRuntime(self.exp).step(0, 0.0, np.array(self.exp.e0, dtype=np.float64))
