@@ -40,7 +40,7 @@ def _strip_title(text: str) -> str:
 
 
 def sources() -> dict[str, str]:
-    from cartpend_ros.core.topology import topic_table
+    from cartpend_ros.core.topic_docs import topic_table
 
     out = {
         'topics': topic_table(),

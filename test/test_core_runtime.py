@@ -141,8 +141,8 @@ def run_steppers(exp: Experiment, n_steps: int) -> tuple[dict[str, np.ndarray], 
         plant.advance(k, t, tau)
         previous = plant.applied
         # attack_detector: /detector/residual k and /detector/alarm k, from what the
-        # controller saw (y_k, r_k) and sent (tau_cmd,k, W_hat_k)
-        detected = det.advance(y, r, w_hat, tau_cmd).tolist()
+        # controller saw (y_c,k, r_k) and sent (tau_cmd,k, W_hat_k)
+        detected = det.advance(yc, r, w_hat, tau_cmd).tolist()
 
         row = {'t': t, 'effort_cmd': tau_cmd, 'effort': tau, 'attack': sigma,
                'sliding_surface': out[O_S], 'reference_input': T,

@@ -76,11 +76,22 @@ def test_the_detector_hears_the_state_the_controller_hears() -> None:
     """The detector subscribes to the controller's input (a hop added before the controller
     must move the detector with it) and to everything it sends."""
     c, d = topology.CONTROLLER.name, topology.DETECTOR.name
-    state_in = [t.name for t in topology.TOPICS if c in t.subscribers and t.kind == 'step']
+    state_in = [t.name for t in topology.TOPICS if c in t.subscribers and t.kind == 'step'
+                and t.hop is None]
     assert state_in == [topology.JOINT_STATES.name]
-    heard = {t.name for t in topology.TOPICS if d in t.subscribers and t.kind == 'step'}
+    heard = {t.name for t in topology.TOPICS if d in t.subscribers and t.kind == 'step'
+             and t.hop is None}
     sent = {t.name for t in topology.TOPICS if c in t.publishers and t.kind == 'step'}
     assert heard == {*state_in, *sent}
+    # the sensor hop moves both (issue 14): they read /joint_states_attacked, not the sensors
+    hop = topology.JOINT_STATES_ATTACKED
+    assert hop.hop is not None and c in hop.hop[1] and d in hop.hop[1]
+    g = Graph.of(sensing=True)
+    assert {c, d} <= set(g.subscribers(hop.name))
+    assert not {c, d} & set(g.subscribers(topology.JOINT_STATES.name))
+    for node in (c, d):
+        assert g.remap_args(node)[-2:] == ['-r', 'joint_states:=joint_states_attacked']
+    assert Graph.of(attacker=False, sensing=True).subscribers(hop.name) == []
     assert Graph.of(detector=False).peers() == {'ismc_controller', 'fdi_attacker', 'recorder'}
 
 
@@ -135,7 +146,9 @@ def test_layouts_labels_and_lookups() -> None:
 
 
 def test_the_readme_topic_table_is_generated_from_the_declaration() -> None:
-    table = topology.topic_table()
+    from cartpend_ros.core.topic_docs import topic_table
+
+    table = topic_table()
     for t in topology.TOPICS:
         assert f'`{t.name}`' in table
     assert '| `/effort` | sensor_msgs/JointState | reliable, keep-all | attacker → plant, ' \

@@ -3,8 +3,8 @@
 Everything that depends on the shape of the graph derives from this module instead of repeating
 it: each node's publishers, subscriptions and readiness counts (for whichever nodes are present),
 the recorder's topic list, the bag reader's column sources, the supervisor's status decoding,
-the remappings that leave a node out, and the README's topic table. It imports nothing of ROS,
-so the analysis side reads it without rclpy.
+the remappings that leave a node out, and the README's topic table (core/topic_docs.py). It
+imports nothing of ROS, so the analysis side reads it without rclpy.
 
 Topics (``kind``):
 
@@ -190,7 +190,7 @@ class Node:
 
 
 # -- the topics ------------------------------------------------------------------------------
-_GRAPH_NODES = ('recorder', 'attack_detector', 'fdi_attacker', 'ismc_controller',
+GRAPH_NODES = ('recorder', 'attack_detector', 'fdi_attacker', 'ismc_controller',
                 'plant')  # every process
 _JS = Layout(JOINTS, 2, 2, 2)
 _CMD = Layout((CART_JOINT,), 0, 0, 1)
@@ -284,7 +284,7 @@ PLANT_STATUS = Topic(
             'run'), 9, labelled=True))
 EXPERIMENT = Topic('/experiment', STRING, None, ('recorder',), (), 'bag',
                    'the resolved experiment (YAML), the bag\'s first message')
-READY = Topic('/graph/ready', STRING, LATCHED_QOS, _GRAPH_NODES, _GRAPH_NODES, 'control',
+READY = Topic('/graph/ready', STRING, LATCHED_QOS, GRAPH_NODES, GRAPH_NODES, 'control',
               'readiness handshake: a node\'s name once its endpoints have matched, and the '
               'values it runs (JSON)')
 PROGRESS = Topic('/recorder/progress', INT64_ARRAY, LATCHED_QOS, ('recorder',), ('plant',),
@@ -590,41 +590,3 @@ def _find(name: str) -> Topic | None:
 
 
 FULL_GRAPH = Graph()
-
-
-# -- docs ------------------------------------------------------------------------------------
-def _short_type(t: Topic) -> str:
-    pkg, _, name = t.type.split('/')
-    return f'{pkg}/{name}' + (' (labelled)' if t.layout is not None and t.layout.labelled
-                              else '')
-
-
-def _content(t: Topic) -> str:
-    if t.layout is None or not t.layout.labelled:
-        return t.doc
-    labels = ', '.join('w_hat_1 … w_hat_n' if lab == W_HAT else lab for lab in t.layout.names)
-    return f'[{labels}]: {t.doc}'
-
-
-def _optional_outside(t: Topic) -> bool:
-    """Whether an outside node in ``t``'s publisher's seat may leave ``t`` out."""
-    return Graph.of(external=[p for p in t.publishers if node(p).contract]).optional(t)
-
-
-def topic_table() -> str:
-    """The README's topic table (Markdown), generated from :data:`TOPICS`."""
-    label = {n.name: n.label for n in NODES}
-    rows = ['| topic | type | QoS | from → to | per step | content |',
-            '|---|---|---|---|---|---|']
-    for t in TOPICS:
-        pubs = ('every node' if t.publishers == _GRAPH_NODES
-                else ', '.join(label[p] for p in t.publishers))
-        if t.standin is not None:
-            pubs += f' (or {label[t.standin]}, for an outside one)'
-        subs = ('every node' if t.subscribers == _GRAPH_NODES
-                else ', '.join(label[s] for s in t.subscribers) or 'bag')
-        qos = t.qos.describe() if t.qos is not None else '—'
-        opt = ' (optional outside)' if _optional_outside(t) else ''
-        rows.append(f'| `{t.name}` | {_short_type(t)} | {qos} | {pubs} → {subs} | '
-                    f'{"yes" if t.kind == "step" else "no"}{opt} | {_content(t)} |')
-    return '\n'.join(rows) + '\n'
