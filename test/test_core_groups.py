@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cartpend_ros.core import attacks, ismc
+from cartpend_ros.core import attacks, ismc, sensor_attacks
 from cartpend_ros.core.errors import CartpendError
 from cartpend_ros.core.loop import SimResult, batch_groups, simulate, simulate_batch
 from cartpend_ros.core.params import Experiment
@@ -173,8 +173,8 @@ def test_graph_only_flags_do_not_change_a_simulation() -> None:
 
 def _first_lane_reads() -> dict[str, set[str]]:
     """Names of packed slots that core code reads from the first lane only: ``X[P_..., 0]``
-    (controller parameters, lanes last) and ``X[0, Q_...]`` (attack parameters, lanes first)."""
-    found: dict[str, set[str]] = {'P': set(), 'Q': set()}
+    (controller parameters, lanes last) and ``X[0, Q_...]`` (attack parameters, lanes first), ``SP[0, SQ_...]`` (the sensor attack)."""
+    found: dict[str, set[str]] = {'P': set(), 'Q': set(), 'SQ': set()}
     for path in sorted(CORE.glob('*.py')):
         for node in ast.walk(ast.parse(path.read_text(encoding='utf-8'))):
             if not (isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Tuple)):
@@ -184,8 +184,8 @@ def _first_lane_reads() -> dict[str, set[str]]:
                 continue
             for slot, lane in (elts, elts[::-1]):
                 if (isinstance(slot, ast.Name) and isinstance(lane, ast.Constant)
-                        and lane.value == 0 and slot.id[:2] in ('P_', 'Q_')):
-                    found[slot.id[0]].add(slot.id)
+                        and lane.value == 0 and slot.id.split('_')[0] in found):
+                    found[slot.id.split('_')[0]].add(slot.id)
     return found
 
 
@@ -205,6 +205,11 @@ def test_slots_read_from_the_first_lane_are_declared_structural() -> None:
     # and nothing is declared that no code reads that way (a stale entry splits batches)
     assert declared_p == reads['P']
     assert declared_q == reads['Q']
+    # the sensor attack's (issue 14): SP[0, SQ_...]
+    declared_s = {name for name in dir(sensor_attacks) if name.startswith('SQ_')
+                  and isinstance(getattr(sensor_attacks, name), int)
+                  and getattr(sensor_attacks, name) in sensor_attacks.S_STRUCTURAL}
+    assert reads['SQ'] and reads['SQ'] == declared_s
 
 
 def test_experiments_differing_in_per_lane_values_share_one_group() -> None:
