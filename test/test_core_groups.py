@@ -173,7 +173,8 @@ def test_graph_only_flags_do_not_change_a_simulation() -> None:
 
 def _first_lane_reads() -> dict[str, set[str]]:
     """Names of packed slots that core code reads from the first lane only: ``X[P_..., 0]``
-    (controller parameters, lanes last) and ``X[0, Q_...]`` (attack parameters, lanes first), ``SP[0, SQ_...]`` (the sensor attack)."""
+    (controller parameters, lanes last), ``X[0, Q_...]`` (attack parameters, lanes first) and
+    ``SP[0, SQ_...]`` (the sensor attack's)."""
     found: dict[str, set[str]] = {'P': set(), 'Q': set(), 'SQ': set()}
     for path in sorted(CORE.glob('*.py')):
         for node in ast.walk(ast.parse(path.read_text(encoding='utf-8'))):
