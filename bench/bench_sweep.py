@@ -14,8 +14,9 @@ measurement runs in its own child process (so its peak RSS is its own, and one t
   recording every column (the default) and only t, x, theta;
 - ``cluster``: the same sweep through ``--scheduler`` on a ``LocalCluster`` of 2 worker
   processes with one thread each;
-- ``rss``: peak RSS of sweeps (no figures) of growing sample counts at a short duration,
-  and of one sample count at growing durations, to show what the memory depends on.
+- ``rss``: peak RSS of sweeps (no figures) of growing sample counts at a short duration
+  (5,000 and 100,000 samples of 1 s), and of one sample count at growing durations (500
+  samples of 1 s and of 60 s), to show what the memory depends on.
 
 Throughputs are simulated seconds per wall second (and per CPU second of the child where it
 is the only process). Writes ``bench/results_sweep.json`` (``--out``; ``make bench`` passes
@@ -194,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
             doc['errors'].append(err)
     if not args.no_rss:
         # memory against samples (short runs) and against run length (few samples)
-        counts = [2000, 8000] if args.quick else [5000, 20000]
+        # (100,000 samples measured, not extrapolated: the acceptance figure of issue 17)
+        counts = [2000, 8000] if args.quick else [5000, 100_000]
         durs = [1.0, 20.0] if args.quick else [1.0, 60.0]
         rss: dict[str, Any] = {'by_samples': [], 'by_duration': []}
         for n in counts:
@@ -216,7 +218,10 @@ def main(argv: list[str] | None = None) -> int:
             (n0, r0), (n1, r1) = pts
             slope = (r1 - r0) / (n1 - n0)
             rss['mb_per_sample'] = slope
-            rss['extrapolated_100000_mb'] = r1 + slope * (100_000 - n1)
+            if n1 == 100_000:
+                rss['measured_100000_mb'] = r1
+            else:
+                rss['extrapolated_100000_mb'] = r1 + slope * (100_000 - n1)
         doc['rss'] = rss
     doc['total_wall_s'] = time.perf_counter() - t0
     doc['load_after'] = list(os.getloadavg())

@@ -162,8 +162,9 @@ def render(res: dict[str, object]) -> str:
                            f'{fmt(x["peak_rss_mb"])} MB' for x in r['by_samples'])
             bd = ', '.join(f'{x["samples"]:,} × {fmt(x["duration_s"])} s: '
                            f'{fmt(x["peak_rss_mb"])} MB' for x in r['by_duration'])
-            ex = r.get('extrapolated_100000_mb')
+            me, ex = r.get('measured_100000_mb'), r.get('extrapolated_100000_mb')
             row('`cartpend sweep` peak RSS', f'{bs}; {bd}',
+                f'100,000 samples, measured: {fmt(me)} MB' if me else
                 f'100,000 samples, extrapolated: {fmt(ex)} MB' if ex else '', '')
     mitm = res.get('mitm')
     if isinstance(mitm, dict) and mitm:
