@@ -111,3 +111,33 @@ def test_sweep_calibrate_without_attack_free_runs_is_refused_before_any_work(
     p = _cartpend('sweep', str(PAPER), '--vary', 'seed=lin(0, 1, 2)', '--calibrate', '0',
                   '--out', str(out), cwd=tmp_path)
     assert p.returncode == 2 and '--calibrate' in p.stderr and not out.exists()
+
+
+def test_the_covert_attack_is_invisible_to_the_residual_tests() -> None:
+    """The defender reads what the controller receives (x_ctrl): under the covert attack on the
+    linear plant that is the attack-free run's, so every statistic and alarm is too, while the
+    same bias without the correction is seen at once."""
+    from cartpend_ros.core.loop import simulate_batch
+    from cartpend_ros.sweep.detection import attack_label, detect_sample
+
+    base = {'plant.sensor_noise': [2e-6, 2e-6, 2e-4, 2e-4], 'plant.disturbance.type': 'noise',
+            'plant.disturbance.amplitude': 0.02, 'fdi_attacker.attack.type': 'bias',
+            'fdi_attacker.attack.magnitude': 5.0, 'fdi_attacker.attack.start': 2.0}
+    exps = [load_experiment(PAPER, overrides={**base, **extra}) for extra in (
+        {'fdi_attacker.sensor_attack.type': 'covert'}, {},
+        {'fdi_attacker.attack.type': 'none'})]
+    covert, plain, free = (r.columns for r in simulate_batch(exps, duration=4.0))
+    assert attack_label(exps[0]) == 'bias + covert'
+    d_cov, d_free = detect(covert, exps[0]), detect(free, exps[2])
+    # the true cart has drifted (measured 0.17 m in 2 s), what the controller and the defender
+    # receive has not (measured 3.7e-15 m)
+    assert float(np.max(np.abs(covert['x'] - free['x']))) > 0.1
+    assert float(np.max(np.abs(covert['x_ctrl'] - free['x_ctrl']))) < 1e-9
+    for test in TESTS:
+        a, b = getattr(d_cov, test), getattr(d_free, test)
+        assert float(np.max(np.abs(a - b))) <= 1e-6 * float(np.max(np.abs(b)))
+        assert np.array_equal(d_cov.alarms[test], d_free.alarms[test])
+    m_cov, _ = detect_sample(covert, exps[0])
+    m_plain, _ = detect_sample(plain, exps[1])
+    assert m_cov['chi2_missed'] == m_cov['cusum_missed'] == 1.0
+    assert m_plain['chi2_missed'] == 0.0 and m_plain['chi2_delay'] <= 0.05

@@ -52,7 +52,9 @@ def detector_inputs(n_weights: int) -> list[str]:
     """The run-table columns the detector reads (and ``attack_active``, the window)."""
     from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, w_hat_name
 
-    return [*(f'{c}_meas' for c in STATE_COLUMNS), *REFERENCE_COLUMNS, 'effort_cmd',
+    # y_k as the controller received it (x_ctrl: after a sensor attack; equal to x_meas
+    # without one), as the detector node reads it
+    return [*(f'{c}_ctrl' for c in STATE_COLUMNS), *REFERENCE_COLUMNS, 'effort_cmd',
             *(w_hat_name(i) for i in range(1, n_weights + 1)), 'attack_active']
 
 
