@@ -70,7 +70,7 @@ import scipy.linalg
 from numba import njit
 from numpy.typing import NDArray
 
-from cartpend_ros.core.activations import Activation, make_activation, psi_eval
+from cartpend_ros.core.activations import Activation, make_activation, psi_lanes
 from cartpend_ros.core.columns import (
     DETECTOR_COLUMNS,
     REFERENCE_COLUMNS,
@@ -290,12 +290,13 @@ def _alarm(ds: F64, out: F64, i: int, stat: float, threshold: float, k: int) -> 
 
 @njit(cache=True)
 def detector_step(y: F64, r: F64, w_hat: F64, tau_cmd: float, dp: F64, kind: int,
-                  centers: F64, width: float, ds: F64, e: F64, psi: F64, out: F64) -> None:
+                  cent: F64, width: F64, ds: F64, e: F64, psi: F64, out: F64) -> None:
     """One step k of the detector (module docstring) into ``out`` (N_DOUT,).
 
     y: y_k (4,), r: r_k (4,), w_hat: W_hat_k (n,), tau_cmd: the command of step k (N); dp the
-    packed parameters, (kind, centers, width) the controller's Psi, ds the state (advanced),
-    e (4,) and psi (n,) scratch.
+    packed parameters, (kind, cent (1, n, 4), width (1,)) the controller's Psi as one lane of
+    :func:`~cartpend_ros.core.activations.psi_lanes` (what ``psi_eval`` calls, without its
+    per-call array), ds the state (advanced), e (4, 1) and psi (n, 1) scratch.
     """
     k = int(ds[S_K]) + 1
     ds[S_K] = k
@@ -315,12 +316,12 @@ def detector_step(y: F64, r: F64, w_hat: F64, tau_cmd: float, dp: F64, kind: int
         z += out[O_R + i] * v
     for i in range(4):
         ds[S_Y + i] = y[i]
-        e[i] = y[i] - r[i]
+        e[i, 0] = y[i] - r[i]
     ds[S_TAU] = tau_cmd
-    psi_eval(kind, centers, width, e, psi)
+    psi_lanes(kind, cent, width, e, psi, 0)
     sh = 0.0
     for i in range(psi.shape[0]):
-        sh += psi[i] * w_hat[i]
+        sh += psi[i, 0] * w_hat[i]
     chi2 = chi2_update(ds, int(dp[D_WINDOW]), z)
     g = cusum_update(ds, dp[D_DRIFT], z)
     out[O_Z] = z
@@ -337,10 +338,12 @@ def detector_run(Y: F64, R: F64, W: F64, tau: F64, dp: F64, kind: int, centers: 
                  width: float, ds: F64, out: F64) -> None:
     """:func:`detector_step` over the rows of Y (m, 4), R (m, 4), W (m, n), tau (m,) into
     ``out`` (m, N_DOUT)."""
-    e = np.empty(4)
-    psi = np.empty(W.shape[1])
+    cent = centers.reshape((1, centers.shape[0], centers.shape[1]))
+    w1 = np.full(1, width)
+    e = np.empty((4, 1))
+    psi = np.empty((W.shape[1], 1))
     for k in range(Y.shape[0]):
-        detector_step(Y[k], R[k], W[k], tau[k], dp, kind, centers, width, ds, e, psi, out[k])
+        detector_step(Y[k], R[k], W[k], tau[k], dp, kind, cent, w1, ds, e, psi, out[k])
 
 
 @njit(cache=True)
@@ -404,8 +407,11 @@ class Detector:
         self.n = self.act.n
         self.out = np.zeros(N_DOUT)
         """The last step's output, in the order of :data:`DETECTOR_COLUMNS`."""
-        self._e = np.empty(4)
-        self._psi = np.empty(self.n)
+        c = self.act.centers
+        self._cent = np.ascontiguousarray(c.reshape((1, c.shape[0], c.shape[1])))
+        self._width = np.full(1, float(self.act.width))
+        self._e = np.empty((4, 1))
+        self._psi = np.empty((self.n, 1))
 
     @property
     def k(self) -> int:
@@ -425,8 +431,8 @@ class Detector:
         the weight estimate W_hat_k (n,) used in u_k; tau_cmd: the command of step k, N. All
         float64 arrays.
         """
-        detector_step(y, r, w_hat, tau_cmd, self.dp, self.act.kind, self.act.centers,
-                      self.act.width, self.ds, self._e, self._psi, self.out)
+        detector_step(y, r, w_hat, tau_cmd, self.dp, self.act.kind, self._cent,
+                      self._width, self.ds, self._e, self._psi, self.out)
         return self.out
 
     def step(self, y: F64, r: F64, w_hat: F64, tau_cmd: float) -> DetectorStep:
