@@ -251,6 +251,8 @@ def test_an_outside_forwarder_in_the_attacker_seat_equals_simulate(tmp_path: Pat
     for col in (*STATE, *REFERENCE, 'effort_cmd', 'effort', 'sliding_surface', 'w_hat_1'):
         assert np.max(np.abs(got[col] - want[col])) <= 1e-9, col
     assert np.all(np.isnan(got['attack']))  # the outside node sent no /attack/signal
-    # named from the DDS graph, or 'stepping' when the plant had started before the
-    # supervisor's next look (its counts already held: a loaded machine)
-    assert re.search(r'outside fdi_attacker: seen \((effort_forwarder|stepping)\)', err), err
+    # named from the DDS graph, 'unnamed yet' when its endpoints were discovered before its
+    # node's name (rmw's _NODE_NAME_UNKNOWN_), or 'stepping' when the plant had started
+    # before the supervisor's next look (its counts already held: a loaded machine)
+    assert re.search(r'outside fdi_attacker: seen \((effort_forwarder|unnamed yet|stepping)\)',
+                     err), err

@@ -26,6 +26,11 @@ _OUR_NODE_NAMES = frozenset({*(n.name for n in topology.NODES), 'recorder_sink',
                              f'{topology.DETECTOR.name}_sink'})
 
 
+_UNKNOWN = '_NODE_NAME_UNKNOWN_'
+"""The node name rmw reports for an endpoint whose participant's node names have not yet
+been discovered."""
+
+
 @dataclass
 class Seat:
     """One seat taken from outside: its contract in this graph and what the DDS graph shows."""
@@ -59,7 +64,9 @@ class Seat:
             for t in self.publishes:
                 names += [i.node_name for i in node.get_publishers_info_by_topic(t)]
             outside = sorted({n for n in names if n not in _OUR_NODE_NAMES})
-            self.seen_as = outside or [self.name]
+            named = [n for n in outside if n != _UNKNOWN]
+            # rmw's placeholder: the endpoint was discovered before its node's name was
+            self.seen_as = named or (['unnamed yet'] if outside else [self.name])
         self.taken = taken
         return taken
 
