@@ -129,15 +129,23 @@ def roc_figure(rows: Sequence[Mapping[str, object]], path: Path,
             ax.set_ylim(-0.03, 1.03)
             ax.set_xlabel('false alarms per hour')
             ax.set_title(TEST_LABELS[test], fontsize='small')
-        axes[0, 0].set_ylabel('detection rate')
-        handles, labels = axes[0, 0].get_legend_handles_labels()
-        if handles:
-            fig.legend(handles, labels, loc='outside right upper', fontsize='small')
-        fig.suptitle('ROC: detection rate against false-alarm rate (circle: configured '
-                     'threshold; cross: calibrated; a zero rate drawn at the left edge)',
-                     fontsize='medium')
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return save_figure(fig, path, opts)
+        return _finish(fig, axes, 'detection rate',
+                       'ROC: detection rate against false-alarm rate (circle: configured '
+                       'threshold; cross: calibrated; a zero rate drawn at the left edge)',
+                       path, opts)
+
+
+def _finish(fig: Figure, axes: Any, ylabel: str, title: str, path: Path,
+            opts: FigureOptions) -> Path:
+    """The per-test panels' common end: the y label, one legend of the attack classes, the
+    title, the file."""
+    axes[0, 0].set_ylabel(ylabel)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc='outside right upper', fontsize='small')
+    fig.suptitle(title, fontsize='medium')
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return save_figure(fig, path, opts)
 
 
 def _floor(rows: Sequence[Mapping[str, object]]) -> float:
@@ -169,11 +177,6 @@ def delay_figure(rows: Sequence[Mapping[str, object]], path: Path,
                 ax.set_yscale('log')
             ax.set_xlabel('false alarms per hour')
             ax.set_title(TEST_LABELS[test], fontsize='small')
-        axes[0, 0].set_ylabel('detection delay (s)')
-        handles, labels = axes[0, 0].get_legend_handles_labels()
-        if handles:
-            fig.legend(handles, labels, loc='outside right upper', fontsize='small')
-        fig.suptitle('Detection delay against false-alarm rate (median solid, 90th percentile '
-                     'dashed)', fontsize='medium')
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return save_figure(fig, path, opts)
+        return _finish(fig, axes, 'detection delay (s)',
+                       'Detection delay against false-alarm rate (median solid, 90th '
+                       'percentile dashed)', path, opts)
