@@ -353,8 +353,8 @@ def test_the_experiment_section_is_the_detector_configuration() -> None:
 
 
 def test_the_run_table_has_the_detector_columns_of_its_own_inputs() -> None:
-    """simulate's table ends with the detector's columns, computed from its columns after the
-    run (the detector observes only): equal to detect() on the table, to the stepwise detector
+    """simulate's table ends with the detector's columns, computed by the kernel at each step
+    (the detector observes only): equal to detect() on the table, to the stepwise detector
     (test above), unchanged by attack_detector.enabled, and kept with ``record``."""
     from cartpend_ros.core.loop import simulate
 
@@ -401,3 +401,53 @@ def test_a_bad_detector_parameter_exits_2_with_one_line_and_writes_nothing(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith('error: ') and culprit in err[0], err
     assert not out.exists()
+
+
+_VARIANTS = {
+    'sensor noise and noisy disturbance': {
+        'plant.sensor_noise': [2e-6, 2e-6, 2e-4, 2e-4], 'plant.disturbance.type': 'noise',
+        'plant.disturbance.amplitude': 0.02},
+    'covert sensor attack': {'plant.sensor_noise': [2e-6, 2e-6, 2e-4, 2e-4],
+                             'fdi_attacker.sensor_attack.type': 'covert'},
+    'sensor bias attack': {'fdi_attacker.sensor_attack.type': 'bias',
+                           'fdi_attacker.sensor_attack.magnitude': 0.01,
+                           'fdi_attacker.sensor_attack.start': 0.3},
+    'rbf Psi, 2 centres': {'ismc_controller.psi': 'rbf',
+                           'ismc_controller.rbf_centers': [0.0, 0.0, 0.0, 0.0,
+                                                           0.1, 0.1, 0.0, 0.0],
+                           'ismc_controller.Phi': [25.0, 25.0],
+                           'ismc_controller.W_hat0': [0.0, 0.0]},
+    'logistic Psi, euler': {'ismc_controller.psi': 'logistic',
+                            'ismc_controller.discretization': 'euler'},
+    'window 7, drift 3': {'attack_detector.window': 7, 'attack_detector.cusum_drift': 3.0,
+                          'fdi_attacker.attack.type': 'bias'},
+    'a diverging run': {'ismc_controller.c1': 1e300},  # non-finite from step 2
+}
+
+
+def test_the_kernels_detector_equals_the_stepwise_detector_on_every_variant() -> None:
+    """The kernel steps each lane's detector with the controller's own Psi(e_k) W_hat_k; that
+    is bit for bit the detector recomputed over the table (detector_step, as the node calls
+    it), for sensor models and attacks, other Psi, other windows, in a batch of mixed
+    variants and alone, and NaN from the step a run diverges at."""
+    from cartpend_ros.core.loop import simulate, simulate_batch
+
+    exps = []
+    for over in _VARIANTS.values():
+        try:
+            exps.append(load_experiment(PAPER, overrides=over))
+        except InputError as err:  # a variant the experiment file does not know: say which
+            raise AssertionError(f'{over}: {err}') from None
+    batch = simulate_batch(exps, duration=1.0)
+    for name, exp, res in zip(_VARIANTS, exps, batch, strict=True):
+        alone = simulate(exp, duration=1.0)
+        own = detector_columns(res.columns, exp)
+        for c in DETECTOR_COLUMNS:
+            assert np.array_equal(res.columns[c], alone.columns[c], equal_nan=True), (name, c)
+            if res.failed:
+                f = int(res.failed_step or 0)
+                assert np.isnan(res.columns[c][f:]).all(), (name, c)
+                assert np.array_equal(res.columns[c][:f], own[c][:f], equal_nan=True), (name, c)
+            else:
+                assert np.array_equal(res.columns[c], own[c], equal_nan=True), (name, c)
+    assert [r.failed for r in batch] == [False] * (len(exps) - 1) + [True]

@@ -43,8 +43,8 @@ DETECTOR_COLUMNS: tuple[str, ...] = (
     'alarm_chi2', 'alarm_cusum', 'alarm_sigma_hat',  # 1 while the test alarms, else 0
 )
 """The attack detector's columns (core/detection.py, the ``attack_detector`` node), after the
-loop's: computed from the loop's columns after the run (the detector only observes), published
-by the node in the graph (NaN in a bag recorded without it)."""
+loop's: computed by the loop's kernel at each step (the detector only observes), published by
+the node in the graph (NaN in a bag recorded without it)."""
 
 REALTIME_COLUMNS: tuple[str, ...] = (
     'latency',  # realtime: /joint_states k to /effort k, steady clock, s (NaN when missing)
@@ -65,7 +65,7 @@ def weight_columns(n: int) -> tuple[str, ...]:
 
 
 def loop_columns(n: int) -> tuple[str, ...]:
-    """The columns the compiled loop writes, n weights: the run table without the detector's."""
+    """The run table without the detector's columns, n weights."""
     return BASE_COLUMNS + weight_columns(n) + SIM_EXTRA_COLUMNS
 
 

@@ -43,10 +43,12 @@ Covariance (:func:`residual_covariance`), unless ``DetectorConfig.covariance`` o
   actuator's delay and limits, which the defender's Gamma tau_cmd does not model). Its default
   is small, for the paper's linear plant at 1 ms; a nonlinear plant needs a larger one.
 
-One compiled step, :func:`detector_step`, is the implementation: the ``attack_detector`` node
-calls it once per step (through :class:`Detector`), and :func:`detector_run` calls it over the
-rows of a run table (:func:`detect`, :func:`detector_columns`, which the offline run table of
-:func:`~cartpend_ros.core.loop.simulate` gains), so the two agree bit for bit by construction.
+One compiled update, :func:`detector_update`, is the implementation: the ``attack_detector``
+node calls it once per step (through :class:`Detector` and :func:`detector_step`, which first
+computes sigma_hat_k from e_k and W_hat_k), :func:`detector_run` calls it over the rows of a
+run table (:func:`detect`, :func:`detector_columns`: a bag's table recomputed), and the loop's
+kernel (:func:`~cartpend_ros.core.loop.simulate_batch`) calls it for each lane at each step
+with the controller's own Psi(e_k) W_hat_k, so the three agree bit for bit by construction.
 The chi2 window sum is kept as a running sum (add the new z, subtract the one leaving the
 window), summed afresh over the window every N steps so that its rounding error stays that of
 N additions. A non-finite z makes the window sum NaN (never an alarm; +inf: an alarm) for as
@@ -289,15 +291,13 @@ def _alarm(ds: F64, out: F64, i: int, stat: float, threshold: float, k: int) -> 
 
 
 @njit(cache=True)
-def detector_step(y: F64, r: F64, w_hat: F64, tau_cmd: float, dp: F64, kind: int,
-                  cent: F64, width: F64, ds: F64, e: F64, psi: F64, out: F64) -> None:
-    """One step k of the detector (module docstring) into ``out`` (N_DOUT,).
-
-    y: y_k (4,), r: r_k (4,), w_hat: W_hat_k (n,), tau_cmd: the command of step k (N); dp the
-    packed parameters, (kind, cent (1, n, 4), width (1,)) the controller's Psi as one lane of
-    :func:`~cartpend_ros.core.activations.psi_lanes` (what ``psi_eval`` calls, without its
-    per-call array), ds the state (advanced), e (4, 1) and psi (n, 1) scratch.
-    """
+def detector_update(y: F64, tau_cmd: float, sigma_hat: float, dp: F64, ds: F64,
+                    out: F64) -> None:
+    """Step k of the detector given sigma_hat_k (the estimator's Psi(e_k) W_hat_k): the
+    residual, z, the window sum, the CUSUM and the alarms into ``out`` (N_DOUT,), the state
+    ``ds`` advanced. :func:`detector_step` computes sigma_hat first (the node, a run table);
+    the loop's kernel passes the controller's own Psi(e_k) W_hat_k (the same function of the
+    same e_k, so the same bits)."""
     k = int(ds[S_K]) + 1
     ds[S_K] = k
     for i in range(4):
@@ -316,21 +316,36 @@ def detector_step(y: F64, r: F64, w_hat: F64, tau_cmd: float, dp: F64, kind: int
         z += out[O_R + i] * v
     for i in range(4):
         ds[S_Y + i] = y[i]
-        e[i, 0] = y[i] - r[i]
     ds[S_TAU] = tau_cmd
-    psi_lanes(kind, cent, width, e, psi, 0)
-    sh = 0.0
-    for i in range(psi.shape[0]):
-        sh += psi[i, 0] * w_hat[i]
     chi2 = chi2_update(ds, int(dp[D_WINDOW]), z)
     g = cusum_update(ds, dp[D_DRIFT], z)
     out[O_Z] = z
     out[O_CHI2] = chi2
     out[O_CUSUM] = g
-    out[O_SIGMA] = sh
+    out[O_SIGMA] = sigma_hat
     _alarm(ds, out, 0, chi2, dp[D_CHI2], k)
     _alarm(ds, out, 1, g, dp[D_CUSUM], k)
-    _alarm(ds, out, 2, abs(sh), dp[D_SIGMA], k)
+    _alarm(ds, out, 2, abs(sigma_hat), dp[D_SIGMA], k)
+
+
+@njit(cache=True)
+def detector_step(y: F64, r: F64, w_hat: F64, tau_cmd: float, dp: F64, kind: int,
+                  cent: F64, width: F64, ds: F64, e: F64, psi: F64, out: F64) -> None:
+    """One step k of the detector (module docstring) into ``out`` (N_DOUT,).
+
+    y: y_k (4,), r: r_k (4,), w_hat: W_hat_k (n,), tau_cmd: the command of step k (N); dp the
+    packed parameters, (kind, cent (1, n, 4), width (1,)) the controller's Psi as one lane of
+    :func:`~cartpend_ros.core.activations.psi_lanes` (what ``psi_eval`` calls, without its
+    per-call array), ds the state (advanced), e (4, 1) and psi (n, 1) scratch.
+    sigma_hat_k = Psi(e_k) W_hat_k with e_k = y_k - r_k, then :func:`detector_update`.
+    """
+    for i in range(4):
+        e[i, 0] = y[i] - r[i]
+    psi_lanes(kind, cent, width, e, psi, 0)
+    sh = 0.0
+    for i in range(psi.shape[0]):
+        sh += psi[i, 0] * w_hat[i]
+    detector_update(y, tau_cmd, sh, dp, ds, out)
 
 
 @njit(cache=True)

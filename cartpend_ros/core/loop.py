@@ -20,6 +20,8 @@ Per step k (t_k = k dt_ns / 1e9, from the integer step):
 3. the attacker computes sigma_k from e_k (and the covert attack's model takes sigma_k);
    the plant receives tau_tilde = tau_cmd + sigma_k,
    and its actuator applies tau_k (delay, saturation, rate limit; tau_tilde by default);
+   the attack detector (:mod:`~cartpend_ros.core.detection`, when its columns are recorded)
+   takes y_c,k, r_k, tau_cmd and the controller's Psi(e_k) W_hat_k;
 4. the plant integrates over [t_k, t_k + dt] with RK4, tau_k and omega_k held (omega from the
    true state); the reference model advances the same way with T(t_k) held.
 """
@@ -64,9 +66,9 @@ from cartpend_ros.core.columns import (
     EXTRA_TAU_2,
     EXTRA_TAU_3,
     N_EXTRA,
-    loop_columns,
     table_columns,
 )
+from cartpend_ros.core.detection import N_DOUT, detector_update, pack_detector
 from cartpend_ros.core.eigen import jacobi_scratch_size
 from cartpend_ros.core.hardware import (
     H_ACT,
@@ -150,7 +152,9 @@ LANES = 32  # experiments a thread steps together (controller_lanes vectorizes a
 
 # Where the loop finds a recorded column: the time, a row of the plant state X or of the
 # reference state R, of the controller's outputs or state, or one of its per-lane arrays.
-K_T, K_X, K_R, K_OUT, K_CS, K_CMD, K_TAU, K_SIG, K_TT, K_ACT, K_Y, K_APP, K_SAT, K_YC = range(14)
+# K_DET: the detector's output of the step (core/detection.py).
+(K_T, K_X, K_R, K_OUT, K_CS, K_CMD, K_TAU, K_SIG, K_TT, K_ACT, K_Y, K_APP, K_SAT, K_YC,
+ K_DET) = range(15)
 
 
 @njit(cache=True)
@@ -160,14 +164,18 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
                ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
                OUT: F64, FAILED: NDArray[np.int64], stream: bool, k_settle: int, WREF: F64,
                ETA: F64, OUTACC: F64, HP: F64, HS: F64, NS: F64, SP: F64, SS: F64,
-               SN: F64) -> None:
+               SN: F64, DDP: F64, DDS: F64) -> None:
     """Run the experiments (lanes) b = 0 ... nb-1 side by side, step by step; write the
-    selected columns ``sel`` of each row into OUT[b] (n_steps, len(sel)) and, if ``stream``,
+    selected columns ``sel`` (positions in a row of ``table_columns(n)``) of each row into
+    OUT[b] (n_steps, len(sel)) and, if ``stream``,
     the metrics' accumulator (:mod:`~cartpend_ros.core.streaming`; settled rows from
     ``k_settle``, the attacker's W in WREF[b], eta in ETA[b]) into OUTACC[b]. HP, HS and NS
     are the sensors' and the actuator's parameters, states and noise draws
     (:mod:`~cartpend_ros.core.hardware`), SP, SS and SN the sensor attack's
-    (:mod:`~cartpend_ros.core.sensor_attacks`).
+    (:mod:`~cartpend_ros.core.sensor_attacks`). DDP and DDS are the attack detector's
+    parameters and states (:func:`~cartpend_ros.core.detection.pack_detector`; no columns:
+    the detector does not run): each lane's detector steps after its controller, on what the
+    controller received and sent and the controller's own Psi(e_k) W_hat_k.
 
     The arguments before ``PC`` hold for every lane; so do the slots ``P_STRUCTURAL`` of CP
     and ``Q_STRUCTURAL`` of AP, read from the first lane. Per-experiment arrays have the
@@ -190,6 +198,10 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     ET = np.empty((4, nb)) if sense or satt else E  # the true error (E: the received one)
     Y = np.empty((4, nb))
     YC = np.empty((4, nb))
+    Q = YC if satt else (Y if sense else X)  # what the controller received
+    det = DDP.shape[1] > 0
+    DOUT = np.zeros((nb, N_DOUT))
+    ydet = np.empty(4)
     S5 = np.empty((5, 4))
     e = np.empty(4)
     hout = np.zeros(2)
@@ -215,8 +227,8 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     c_x = COL_W_HAT + n  # the columns after the weights
     nsel = sel.shape[0]
     # where each position of a row (table_columns(n)) comes from: a kind K_* and an index
-    kind = np.empty(c_x + N_EXTRA, dtype=np.int64)
-    index = np.zeros(c_x + N_EXTRA, dtype=np.int64)
+    kind = np.empty(c_x + N_EXTRA + N_DOUT, dtype=np.int64)
+    index = np.zeros(c_x + N_EXTRA + N_DOUT, dtype=np.int64)
     kind[COL_T] = K_T
     for i in range(4):
         kind[COL_STATE[i]] = K_X
@@ -244,6 +256,9 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
                  (EXTRA_TAU_2, O_TAU2), (EXTRA_TAU_3, O_TAU3)):
         kind[c_x + x] = K_OUT
         index[c_x + x] = o
+    for j in range(N_DOUT):
+        kind[c_x + N_EXTRA + j] = K_DET
+        index[c_x + N_EXTRA + j] = j
     SRC = np.empty(nsel, dtype=np.int64)
     IDX = np.empty(nsel, dtype=np.int64)
     for j in range(nsel):
@@ -310,6 +325,13 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             ACT[b] = aout[1]
             WD[b] = wd
             TT[b] = T
+            if det:  # sigma_hat_k = Psi(e_k) W_hat_k, as detector_step computes it
+                sh = 0.0
+                for i in range(n):
+                    sh += SC[SC_PSI + i, b] * CS[o_w + i, b]
+                for i in range(4):
+                    ydet[i] = Q[i, b]
+                detector_update(ydet, tau_cmd, sh, DDP[b], DDS[b], DOUT[b])
         # the selected columns of row k, one column at a time over the lanes (a lane that
         # failed gets NaN in these rows at the end)
         for j in range(nsel):
@@ -336,6 +358,9 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             elif kd == K_YC:
                 for b in range(nb):
                     OUT[b, k, j] = YC[ix, b]
+            elif kd == K_DET:
+                for b in range(nb):
+                    OUT[b, k, j] = DOUT[b, ix]
             else:
                 L = CMD if kd == K_CMD else (TAU if kd == K_TAU else (
                     SIG if kd == K_SIG else (TT if kd == K_TT else (
@@ -378,7 +403,7 @@ def _run_many(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, P
               ND: F64, SAMEPSI: NDArray[np.bool_], with_lambda: bool, sel: NDArray[np.int64],
               OUT: F64, FAILED: NDArray[np.int64], stream: bool, k_settle: int, WREF: F64,
               ETA: F64, OUTACC: F64, HP: F64, HS: F64, NS: F64, SP: F64, SS: F64, SN: F64,
-              lanes: int) -> None:
+              DDP: F64, DDS: F64, lanes: int) -> None:
     n_exp = PC.shape[0]
     n_tiles = (n_exp + lanes - 1) // lanes
     for tile in prange(n_tiles):
@@ -390,14 +415,14 @@ def _run_many(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, P
                    ACENT[b0:b1], AWIDTH[b0:b1], AST[b0:b1], NA[b0:b1], ND[b0:b1],
                    SAMEPSI[b0:b1], with_lambda, sel, OUT[b0:b1], FAILED[b0:b1], stream,
                    k_settle, WREF[b0:b1], ETA[b0:b1], OUTACC[b0:b1], HP[b0:b1], HS[b0:b1],
-                   NS[b0:b1], SP[b0:b1], SS[b0:b1], SN[b0:b1])
+                   NS[b0:b1], SP[b0:b1], SS[b0:b1], SN[b0:b1], DDP[b0:b1], DDS[b0:b1])
 
 
 # The per-experiment arrays and scalars of _Prepared that _run_many takes, each stacked along a
 # leading batch axis for a group (so their shapes are part of the group's key).
 _ARRAYS = ('pc', 'dp', 'nc', 'rp', 'x0', 'cp', 'ccent', 'cwidth', 'cs', 'ap', 'akind', 'acent',
            'awidth', 'ast', 'na', 'nd', 'same_psi', 'wref', 'eta', 'hp', 'hs', 'ns', 'sp', 'ss',
-           'sn')
+           'sn', 'ddp', 'dds')
 
 
 class _Prepared:
@@ -408,7 +433,7 @@ class _Prepared:
     (``P_STRUCTURAL``, ``Q_STRUCTURAL``) and the shapes of the arrays stacked for the group.
     """
 
-    def __init__(self, exp: Experiment, n_steps: int) -> None:
+    def __init__(self, exp: Experiment, n_steps: int, detect: bool) -> None:
         self.exp = exp
         ctrl = pack_controller(exp)
         att = pack_attack(exp)
@@ -436,6 +461,8 @@ class _Prepared:
         self.hp, self.hs = pack_hardware(exp)
         self.ns = sensor_noise(exp, n_steps)
         self.sp, self.ss, self.sn = pack_sensor_attack(exp, n_steps)
+        # the detector, when its columns are recorded (its window length is part of the key)
+        self.ddp, self.dds = pack_detector(exp)[:2] if detect else (np.zeros(0), np.zeros(0))
         self.group = (n_steps, exp.dt_ns, MODEL_CODES[plant.model], plant.substeps,
                       ctrl.act.kind)
         self.key = (self.group, tuple(float(self.cp[i]) for i in P_STRUCTURAL),
@@ -445,11 +472,11 @@ class _Prepared:
                     tuple(np.shape(getattr(self, a)) for a in _ARRAYS))
 
 
-def _groups(exps: Sequence[Experiment], duration: float | None
+def _groups(exps: Sequence[Experiment], duration: float | None, detect: bool = False
             ) -> list[list[tuple[int, _Prepared]]]:
     groups: dict[tuple[object, ...], list[tuple[int, _Prepared]]] = {}
     for i, exp in enumerate(exps):
-        prep = _Prepared(exp, exp.n_steps(duration))
+        prep = _Prepared(exp, exp.n_steps(duration), detect)
         groups.setdefault(prep.key, []).append((i, prep))
     return list(groups.values())
 
@@ -467,38 +494,15 @@ def batch_groups(exps: Sequence[Experiment], duration: float | None = None) -> l
 
 
 def _columns_selection(n: int, record: Sequence[str] | None
-                       ) -> tuple[list[str], NDArray[np.int64], list[str], list[str]]:
-    """(the loop's columns to keep, their positions in its rows, the detector's columns to
-    compute afterwards, the table's columns in order)."""
-    loop = list(loop_columns(n))
-    wanted = list(table_columns(n)) if record is None else list(record)
-    for c in wanted:
-        if c not in loop and c not in DETECTOR_COLUMNS:
+                       ) -> tuple[list[str], NDArray[np.int64]]:
+    """(the table's columns in order, their positions in a row of ``table_columns(n)``)."""
+    row = list(table_columns(n))
+    names = row if record is None else list(record)
+    for c in names:
+        if c not in row:
             from cartpend_ros.core.errors import InputError
             raise InputError(f'unknown run-table column {c!r}')
-    det = [c for c in wanted if c in DETECTOR_COLUMNS]
-    names = [c for c in wanted if c in loop]
-    if det:  # the detector's inputs (core/detection.py), kept until it has run
-        from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, weight_columns
-        need = (*(f'{c}_ctrl' for c in STATE_COLUMNS), *REFERENCE_COLUMNS, 'effort_cmd',
-                *weight_columns(n))
-        names += [c for c in need if c not in names]
-    return names, np.array([loop.index(c) for c in names], dtype=np.int64), det, wanted
-
-
-def _with_detector(exp: Experiment, cols: dict[str, F64], det: list[str], wanted: list[str],
-                   failed: int) -> dict[str, F64]:
-    """The table of ``wanted`` columns: the loop's, and the detector's computed from them
-    (it only observes: the same as in the loop, and the loop's kernel stays its own); NaN from
-    the ``failed`` step on (-1: none), like the loop's rows."""
-    if det:
-        from cartpend_ros.core.detection import detector_columns
-        found = detector_columns(cols, exp)
-        if failed >= 0:
-            for v in found.values():
-                v[failed:] = np.nan
-        cols = {**cols, **found}
-    return {c: cols[c] for c in wanted}
+    return names, np.array([row.index(c) for c in names], dtype=np.int64)
 
 
 def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
@@ -527,10 +531,11 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
         from cartpend_ros.core.errors import InputError
         raise InputError(f'settle_times: {len(settle_times)} values for {len(exps)} experiments')
     results: list[SimResult | None] = [None] * len(exps)
-    for members in _groups(exps, duration):
+    detect = record is None or any(c in DETECTOR_COLUMNS for c in record)
+    for members in _groups(exps, duration, detect):
         first = members[0][1]
         n_steps = first.group[0]
-        names, sel, det, wanted = _columns_selection(first.n, record)
+        names, sel = _columns_selection(first.n, record)
         lam = ('lambda_min_M' in names) if with_lambda is None else with_lambda
         out = np.empty((len(members), n_steps, len(sel)))
         failed = np.full(len(members), -1, dtype=np.int64)
@@ -549,11 +554,10 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
                   st['ccent'], st['cwidth'], st['cs'], st['ap'], st['akind'], st['acent'],
                   st['awidth'], st['ast'], st['na'], st['nd'], st['same_psi'], lam, sel, out,
                   failed, stream, k_settle, st['wref'], st['eta'], acc, st['hp'], st['hs'],
-                  st['ns'], st['sp'], st['ss'], st['sn'], LANES)
+                  st['ns'], st['sp'], st['ss'], st['sn'], st['ddp'], st['dds'], LANES)
         for b, (i, prep) in enumerate(members):
             f = int(failed[b])
-            cols = _with_detector(prep.exp, {name: out[b, :, j] for j, name in enumerate(names)},
-                                  det, wanted, f)
+            cols = {name: out[b, :, j] for j, name in enumerate(names)}
             msg = (f'non-finite values at step {f} (t = {f * prep.exp.dt_ns / 1e9:g} s)'
                    if f >= 0 else '')
             results[i] = SimResult(prep.exp, cols, f >= 0, f if f >= 0 else None, msg,

@@ -90,7 +90,7 @@ def run_chunk(items: Sequence[tuple[int, Experiment]], *, keep_tables: bool = Fa
     and the metrics are still the streamed ones, so samples.csv does not depend on it). A run
     with a non-finite value (a diverged sample) gets ``compute_metrics`` of its table instead,
     which is simulated again for it when it was not kept. With ``detection``, the columns the
-    detector reads are recorded too, and each sample gets the detection metrics and its
+    detector computes are recorded too, and each sample gets the detection metrics and its
     :class:`~cartpend_ros.analysis.roc.RunDetection` (:mod:`cartpend_ros.sweep.detection`).
     """
     from cartpend_ros.core.loop import simulate_batch
@@ -106,10 +106,9 @@ def run_chunk(items: Sequence[tuple[int, Experiment]], *, keep_tables: bool = Fa
     settle = [default_settle_time(e.n_steps() * float(e.dt)) for e in exps]
     record: list[str] | None = None if keep_tables else []
     if detection and record is not None:
-        from cartpend_ros.sweep.detection import detector_inputs
+        from cartpend_ros.sweep.detection import DETECTION_RECORD
 
-        n_w = {_n_weights(e) for e in exps}  # one recorded set for every group of the chunk
-        record = detector_inputs(n_w.pop()) if len(n_w) == 1 else None
+        record = list(DETECTION_RECORD)
     results = simulate_batch(exps, record=record, with_lambda=with_lambda, settle_times=settle)
     out: list[SampleResult] = []
     redo: list[int] = []
@@ -167,13 +166,14 @@ def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: boo
     if not exps:
         return 1
     from cartpend_ros.core.columns import table_columns
+    from cartpend_ros.sweep.detection import DETECTION_RECORD
 
     # without tables a sample holds at most its noise draws (attack, disturbance) per step,
-    # and with detection the columns the detector reads
+    # and with detection the detector's columns and the attack window
     def width(e: Experiment) -> int:
         if keep_tables:
             return len(table_columns(_n_weights(e)))
-        return 2 + (10 + _n_weights(e) if detection else 0)
+        return 2 + (len(DETECTION_RECORD) if detection else 0)
 
     per = max(e.n_steps() * width(e) * 8 for e in exps[:64])
     by_memory = max(1, budget // max(per, 1))

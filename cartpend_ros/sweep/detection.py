@@ -2,8 +2,8 @@
 ROC curves and delay distributions per attack class, and thresholds for a false-alarm rate.
 
 Per sample (in :func:`~cartpend_ros.sweep.backends.run_chunk`, beside the streamed metrics):
-the chunk records the columns the detector reads (:func:`detector_inputs`), runs the
-detector of the sample's ``attack_detector`` section over them (the same per-step function
+the chunk records the detector's columns (:data:`DETECTION_RECORD`: the kernel runs the
+detector of the sample's ``attack_detector`` section at every step, the same per-step function
 as the ``attack_detector`` node) and keeps only
 
 - the detection metrics at the configured thresholds
@@ -41,6 +41,7 @@ from cartpend_ros.analysis.roc import (
     roc_rows,
     run_detection,
 )
+from cartpend_ros.core.columns import DETECTOR_COLUMNS
 from cartpend_ros.core.detection import TESTS
 
 if TYPE_CHECKING:
@@ -48,14 +49,10 @@ if TYPE_CHECKING:
     from cartpend_ros.sweep.backends import SampleResult
 
 
-def detector_inputs(n_weights: int) -> list[str]:
-    """The run-table columns the detector reads (and ``attack_active``, the window)."""
-    from cartpend_ros.core.columns import REFERENCE_COLUMNS, STATE_COLUMNS, w_hat_name
-
-    # y_k as the controller received it (x_ctrl: after a sensor attack; equal to x_meas
-    # without one), as the detector node reads it
-    return [*(f'{c}_ctrl' for c in STATE_COLUMNS), *REFERENCE_COLUMNS, 'effort_cmd',
-            *(w_hat_name(i) for i in range(1, n_weights + 1)), 'attack_active']
+DETECTION_RECORD: tuple[str, ...] = (*DETECTOR_COLUMNS, 'attack_active')
+"""The run-table columns a sweep with ``--detection`` records: the detector's (computed in
+the kernel, :func:`~cartpend_ros.core.loop.simulate_batch`) and ``attack_active`` (the
+window)."""
 
 
 def detect_sample(columns: Mapping[str, np.ndarray], exp: Experiment
@@ -63,9 +60,11 @@ def detect_sample(columns: Mapping[str, np.ndarray], exp: Experiment
     """The detection metrics of one run at its configured thresholds, and the run reduced on
     the grids (labelled with its attack type)."""
     from cartpend_ros.analysis.detection import attack_window, detection_metrics
-    from cartpend_ros.core.detection import detect
+    from cartpend_ros.core.detection import detect, recorded_detection
 
-    d = detect(columns, exp, detector_config(exp))  # the compiled detector over the inputs
+    # the kernel's detector columns, else the compiled detector over the table's inputs
+    d = (recorded_detection(columns, exp) if all(c in columns for c in DETECTOR_COLUMNS)
+         else detect(columns, exp, detector_config(exp)))
     n = int(d.z.size)
     window = attack_window(columns, exp, n)
     stats = {t: getattr(d, t) for t in TESTS}
