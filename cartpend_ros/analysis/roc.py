@@ -127,16 +127,18 @@ def run_detection(stats: Mapping[str, np.ndarray], window: tuple[int, int] | Non
 
 # --- intervals ---------------------------------------------------------------------------
 
+# scipy.special's functions, which scipy.stats' chi2, t and norm ppf call (the same bits), so
+# that a sweep does not import scipy.stats (about 1.5 s here) for three quantiles.
 def _chi2_ppf(q: float, dof: float) -> float:
-    from scipy.stats import chi2
+    from scipy.special import gammaincinv
 
-    return float(chi2.ppf(q, dof))
+    return float(2.0 * gammaincinv(dof / 2.0, q))
 
 
 def _t_ppf(q: float, dof: int) -> float:
-    from scipy.stats import t
+    from scipy.special import stdtrit
 
-    return float(t.ppf(q, dof))
+    return float(stdtrit(dof, q))
 
 
 def poisson_interval(count: int, level: float = 0.95) -> tuple[float, float]:
@@ -151,9 +153,9 @@ def wilson_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Wilson score interval of a proportion k / n (NaN for n = 0)."""
     if n == 0:
         return math.nan, math.nan
-    from scipy.stats import norm
+    from scipy.special import ndtri
 
-    z = float(norm.ppf(1.0 - (1.0 - level) / 2.0))
+    z = float(ndtri(1.0 - (1.0 - level) / 2.0))
     p = k / n
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom

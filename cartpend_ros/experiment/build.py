@@ -8,6 +8,7 @@ section 6), and the frozen dataclasses are constructed.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import typing
 from collections.abc import Mapping
@@ -176,16 +177,27 @@ def _table_size(duration: float, dt: float, n_columns: int, where: Where) -> Non
                         + TABLE_BYTES.exceeded(f'a run table of {n_columns} columns', size))
 
 
-def _construct(cls: type, path: tuple[str, ...], values: Mapping[str, object]) -> Any:
-    kwargs: dict[str, object] = {}
+@functools.cache
+def _fields_plan(cls: type, path: tuple[str, ...]
+                 ) -> tuple[tuple[str, type | None, tuple[str, ...], str], ...]:
+    """(field, its dataclass or None, its path, its dotted name) of each field of ``cls`` at
+    ``path`` that a file sets: what :func:`_construct` walks, worked out once per class (a
+    sweep builds thousands of experiments)."""
     hints = type_hints(cls)
+    plan = []
     for f in dataclasses.fields(cls):
         if f.metadata.get('internal'):
             continue
         hint = hints[f.name]
         p = (*path, f.name)
-        kwargs[f.name] = _construct(hint, p, values) if is_dataclass_type(hint) \
-            else values['.'.join(p)]
+        plan.append((f.name, hint if is_dataclass_type(hint) else None, p, '.'.join(p)))
+    return tuple(plan)
+
+
+def _construct(cls: type, path: tuple[str, ...], values: Mapping[str, object]) -> Any:
+    kwargs: dict[str, object] = {}
+    for name, group, p, dotted in _fields_plan(cls, path):
+        kwargs[name] = _construct(group, p, values) if group is not None else values[dotted]
     return cls(**kwargs)
 
 

@@ -66,7 +66,7 @@ def t_interval(values: Sequence[float] | np.ndarray, level: float = LEVEL) -> In
     NaN and infinities are left out (n counts the rest); the mean is NaN for n = 0, the
     standard deviation and the interval NaN for n < 2.
     """
-    from scipy.stats import t as student_t
+    from scipy.special import stdtrit  # what scipy.stats.t.ppf calls, without its 1.5 s import
 
     v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
@@ -77,7 +77,7 @@ def t_interval(values: Sequence[float] | np.ndarray, level: float = LEVEL) -> In
     if n < 2:
         return Interval(1, mean, NAN, NAN, NAN)
     std = float(np.std(v, ddof=1))
-    half = float(student_t.ppf(0.5 + 0.5 * level, n - 1)) * std / math.sqrt(n)
+    half = float(stdtrit(n - 1, 0.5 + 0.5 * level)) * std / math.sqrt(n)
     return Interval(n, mean, std, mean - half, mean + half)
 
 
