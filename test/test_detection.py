@@ -451,3 +451,32 @@ def test_the_kernels_detector_equals_the_stepwise_detector_on_every_variant() ->
             else:
                 assert np.array_equal(res.columns[c], own[c], equal_nan=True), (name, c)
     assert [r.failed for r in batch] == [False] * (len(exps) - 1) + [True]
+
+
+def test_the_packed_detector_is_shared_only_between_experiments_it_fits(
+        paper: Experiment) -> None:
+    """pack_detector keeps dp of the experiments it has seen (a sweep's samples share it): the
+    same numbers as computed afresh, its own state array each time, and a change of anything
+    dp depends on (noise, dt, the robot, the configuration) gives that change's dp."""
+    from cartpend_ros.core import detection
+
+    dp1, ds1, _ = detection.pack_detector(paper)
+    detection._PACKED.clear()
+    dp2, ds2, _ = detection.pack_detector(paper)
+    assert np.array_equal(dp1, dp2) and dp1 is not dp2 and ds1 is not ds2
+    dp1[0] = 7.0  # a caller's copy: the cache keeps its own
+    assert detection.pack_detector(paper)[0][0] == dp2[0]
+    changed = [
+        paper.replace(plant=dataclasses.replace(paper.plant, sensor_noise=(1e-4,) * 4)),
+        paper.replace(dt=0.002),
+        paper.replace(robot=dataclasses.replace(paper.robot, m_c=paper.robot.m_c * 2.0)),
+        paper.replace(attack_detector=dataclasses.replace(paper.attack_detector,
+                                                          chi2_threshold=1.0)),
+    ]
+    for exp in changed:
+        detection._PACKED.clear()
+        fresh = detection.pack_detector(exp)[0]
+        assert not np.array_equal(fresh, dp2)
+        detection._PACKED.clear()
+        detection.pack_detector(paper)
+        assert np.array_equal(detection.pack_detector(exp)[0], fresh)

@@ -372,19 +372,38 @@ def window_statistics(z: F64, window: int, drift: float, out: F64) -> None:
         out[k, 1] = cusum_update(ds, drift, z[k])
 
 
+# dp of the experiments seen, by what it is computed from: a sweep's samples mostly share it,
+# and computing it (expm, Cholesky, inverse) costs about 1 ms of wall time per experiment.
+_PACKED: dict[tuple[object, ...], F64] = {}
+_PACKED_MAX = 256
+
+
+def _packed_parameters(exp: Experiment, c: DetectorConfig) -> F64:
+    """dp of ``exp`` with ``c`` (not to be modified: shared between calls)."""
+    key = (exp.robot, float(exp.dt), disturbance_scale(exp),
+           tuple(float(v) for v in sensor_variance(exp)), c)
+    dp = _PACKED.get(key)
+    if dp is None:
+        m = discrete_model(exp)
+        S = residual_covariance(exp, m, c)
+        dp = np.zeros(N_DP)
+        dp[D_PHI:D_PHI + 16] = m.Phi.ravel()
+        dp[D_GAMMA:D_GAMMA + 4] = m.Gamma
+        dp[D_SINV:D_SINV + 16] = np.linalg.inv(S).ravel()
+        dp[D_WINDOW], dp[D_CHI2], dp[D_DRIFT] = c.window, c.chi2_threshold, c.cusum_drift
+        dp[D_CUSUM], dp[D_SIGMA] = c.cusum_threshold, c.sigma_threshold
+        if len(_PACKED) >= _PACKED_MAX:
+            _PACKED.clear()
+        _PACKED[key] = dp
+    return dp
+
+
 def pack_detector(exp: Experiment, config: DetectorConfig | None = None
                   ) -> tuple[F64, F64, Activation]:
     """(dp, ds0, the controller's Psi) of the detector of ``exp`` with ``config`` (default:
     the experiment's section)."""
     c = config_of(exp, config)
-    m = discrete_model(exp)
-    S = residual_covariance(exp, m, c)
-    dp = np.zeros(N_DP)
-    dp[D_PHI:D_PHI + 16] = m.Phi.ravel()
-    dp[D_GAMMA:D_GAMMA + 4] = m.Gamma
-    dp[D_SINV:D_SINV + 16] = np.linalg.inv(S).ravel()
-    dp[D_WINDOW], dp[D_CHI2], dp[D_DRIFT] = c.window, c.chi2_threshold, c.cusum_drift
-    dp[D_CUSUM], dp[D_SIGMA] = c.cusum_threshold, c.sigma_threshold
+    dp = _packed_parameters(exp, c).copy()
     ds = np.zeros(S_BUF + c.window)
     ds[S_K] = -1.0
     ds[S_FIRST:S_FIRST + 3] = -1.0
