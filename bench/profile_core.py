@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cartpend_ros.core.attacks import attack_from_psi, attack_step, pack_attack  # noqa: E402
+from cartpend_ros.core.columns import loop_columns  # noqa: E402
 from cartpend_ros.core.eigen import (  # noqa: E402
     jacobi_scratch_size,
     lambda_min_lanes,
@@ -219,6 +220,10 @@ BATCH_CASES: dict[str, dict[str, Any]] = {
     '+ metrics streamed and lambda_min (a sweep)': {'record': (), 'with_lambda': True,
                                                    'stream': True},
     '+ recording t, x, theta': {'record': ('t', 'x', 'theta'), 'with_lambda': False},
+    '+ recording t and detector_z (the attack detector at every step)': {
+        'record': ('t', 'detector_z'), 'with_lambda': False},
+    '+ recording the loop\'s 30 columns (lambda_min included)': {
+        'record': tuple(loop_columns(4)), 'with_lambda': True},
     '+ recording every column (the default, lambda_min included)': {},
 }
 
