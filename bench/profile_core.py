@@ -254,24 +254,31 @@ def batch_profile(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
             kw['settle_times'] = [duration / 2] * lanes
         calls[name] = kw
     best = dict.fromkeys(calls, float('inf'))
+    best_cpu = dict.fromkeys(calls, float('inf'))
     try:
         for kw in calls.values():  # load the cached kernels
             simulate_batch(exps[:1], 0.01, **{**kw, 'settle_times': [0.005]}
                            if 'settle_times' in kw else kw)
         for _ in range(repeats):  # round robin: a change of the machine's load hits every case
             for name, kw in calls.items():
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 simulate_batch(exps, **kw)
                 best[name] = min(best[name], time.perf_counter() - t)
+                best_cpu[name] = min(best_cpu[name], time.process_time() - c)
     finally:
         numba.set_num_threads(threads)
     ns = {k: v / steps * 1e9 for k, v in best.items()}
-    bare = next(iter(ns.values()))
+    cpu = {k: v / steps * 1e9 for k, v in best_cpu.items()}
+    bare, bare_cpu = next(iter(ns.values())), next(iter(cpu.values()))
+    # CPU time (the process's; one numba thread) moves less than wall time when other work
+    # waits for the cores
     lines = [f'| case ({lanes} experiments x {duration:g} s, 1 thread) | ns per lane-step | '
-             'over the bare step |', '|---|---:|---:|']
-    lines += [f'| {k} | {v:.0f} | {v - bare:+.0f} |' for k, v in ns.items()]
-    return {'ns_per_lane_step': ns, 'experiments': lanes, 'duration_s': duration,
-            'markdown': '\n'.join(lines)}
+             'over the bare step | CPU ns per lane-step | over the bare step |',
+             '|---|---:|---:|---:|---:|']
+    lines += [f'| {k} | {v:.0f} | {v - bare:+.0f} | {cpu[k]:.0f} | {cpu[k] - bare_cpu:+.0f} |'
+              for k, v in ns.items()]
+    return {'ns_per_lane_step': ns, 'cpu_ns_per_lane_step': cpu, 'experiments': lanes,
+            'duration_s': duration, 'markdown': '\n'.join(lines)}
 
 
 def main() -> int:
