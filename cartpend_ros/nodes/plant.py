@@ -98,6 +98,9 @@ class PlantNode(GraphNode):
         self.stray = 0
         self.recorded = 0
         self.held_back = False
+        self.holds = 0  # lockstep: times the recorder's lag held a step back
+        self.held_s = 0.0  # and the wall time those holds lasted
+        self.held_at = 0.0
         self.last_progress = time.monotonic()
         self.foreign_progress = 0  # /recorder/progress messages of another run, ignored
         self.t_first = time.monotonic()
@@ -195,11 +198,14 @@ class PlantNode(GraphNode):
             self.end_after_done(self.recorder_gone)
             wall = time.monotonic() - self.t_first
             self.get_logger().info(f'done: {self.n_steps} steps in {wall:.3f} s '
-                                   f'({self.n_steps / wall:.0f} steps/s)')
+                                   f'({self.n_steps / wall:.0f} steps/s; held back by the '
+                                   f'recorder {self.holds} times, {self.held_s:.3f} s)')
             self.watchdog.cancel()
             return
         if self.graph.has(topology.RECORDER.name) and self.k - self.recorded > RECORDER_LAG_MAX:
             self.held_back = True  # resumed by on_progress
+            self.holds += 1
+            self.held_at = time.monotonic()
             return
         self.publish_step()
 
@@ -216,6 +222,7 @@ class PlantNode(GraphNode):
         self.last_progress = time.monotonic()
         if self.held_back and self.k - self.recorded <= RECORDER_LAG_MAX // 2:
             self.held_back = False
+            self.held_s += time.monotonic() - self.held_at
             self.publish_step()
 
     def on_watchdog(self) -> None:
