@@ -35,6 +35,10 @@ if TYPE_CHECKING:
 MAX_SAMPLES = 1_000_000
 """Largest design accepted (every Experiment is built up front)."""
 
+POINTS_KEPT = 200_000
+"""Random points a design keeps once drawn (a sweep reads each sample's values several times:
+its experiment, samples.csv, the statistics' groups); beyond that they are drawn again."""
+
 
 @dataclass(frozen=True)
 class Design:
@@ -50,6 +54,8 @@ class Design:
     seed: int
     fixed: dict[str, object] = field(default_factory=dict)
     template: ExperimentTemplate | None = field(default=None, compare=False, repr=False)
+    _drawn: dict[int, tuple[float, ...]] = field(default_factory=dict, compare=False,
+                                                 repr=False)
 
     @property
     def grid_axes(self) -> tuple[Axis, ...]:
@@ -83,8 +89,14 @@ class Design:
 
     def point(self, r: int) -> tuple[float, ...]:
         """Random point ``r``: one draw per distribution, from the r-th spawned generator."""
-        rng = np.random.default_rng(np.random.SeedSequence(entropy=self.seed, spawn_key=(r,)))
-        return tuple(a.draw(rng) for a in self.random_axes)
+        p = self._drawn.get(r)
+        if p is None:
+            rng = np.random.default_rng(np.random.SeedSequence(entropy=self.seed,
+                                                               spawn_key=(r,)))
+            p = tuple(a.draw(rng) for a in self.random_axes)
+            if len(self._drawn) < POINTS_KEPT:
+                self._drawn[r] = p
+        return p
 
     def values(self, i: int) -> dict[str, Scalar]:
         """NAME -> value of sample ``i``, in ``--vary`` order."""
