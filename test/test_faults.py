@@ -21,13 +21,13 @@ from pathlib import Path
 
 import pytest
 
+from cartpend_ros.core import topology
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'paper.yaml'
 CLI = [sys.executable, '-m', 'cartpend_ros.cli']
 NODE_MODULES = {'plant': 'plant', 'ismc_controller': 'controller', 'fdi_attacker': 'attacker',
                 'attack_detector': 'detector', 'recorder': 'recorder'}
-PER_STEP = ('/joint_states', '/clock', '/reference', '/effort_cmd', '/effort',
-            '/attack/signal', '/ismc/state', '/detector/residual', '/detector/alarm')
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -137,15 +137,29 @@ def decode(data: bytes, topic: str) -> object:
     return deserialize_message(data, cls)
 
 
+def step_topics(msgs: dict[str, list[tuple[int, bytes]]]) -> list[str]:
+    """The topics of the bag's graph with one message per step (its declaration: /plant/state
+    and the sensor hop's /joint_states_attacked included, when the run has them)."""
+    return [t.name for t in topology.Graph.from_recorded(msgs).per_step()]
+
+
 def check_readable(bag: Path, dt_ns: int = 1_000_000) -> dict[str, list[tuple[int, bytes]]]:
-    """The bag is readable: the experiment first, and every per-step topic a gapless run of
-    steps 0, 1, ... with finite values (the part after a crash may be shorter)."""
+    """The bag is readable: the experiment first, and every per-step topic of its graph a
+    gapless run of steps 0, 1, ... with finite values (the part after a crash may be shorter;
+    a step missing before a later one is not: that is data lost in the middle)."""
     msgs = read_messages(bag)
     assert len(msgs.get('/experiment', [])) == 1, 'the experiment is not in the bag'
     assert 'ros__parameters' in decode(msgs['/experiment'][0][1], '/experiment').data
-    for topic in PER_STEP:
-        stamps = [t for t, _ in msgs.get(topic, [])]
-        assert stamps == [k * dt_ns for k in range(len(stamps))], f'{topic}: gaps or reordering'
+    topics = step_topics(msgs)
+    assert {'/joint_states', '/plant/state', '/effort'} <= set(topics), sorted(msgs)
+    for topic in topics:
+        stamps = [t for t, _ in msgs[topic]]
+        if stamps != [k * dt_ns for k in range(len(stamps))]:
+            steps = sorted({t // dt_ns for t in stamps})
+            lost = sorted(set(range(steps[-1] + 1)) - set(steps))
+            pytest.fail(f'{topic}: gaps or reordering: {len(stamps)} messages up to step '
+                        f'{steps[-1]}, steps missing before it: {lost[:10]}'
+                        f'{" ..." if len(lost) > 10 else ""}')
     for topic in ('/effort_cmd', '/effort'):
         for _, data in msgs.get(topic, []):
             assert all(math.isfinite(v) for v in decode(data, topic).effort), topic
@@ -271,7 +285,7 @@ def test_realtime_missed_commands_apply_the_safe_action(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.message
     msgs = check_readable(res.bag, dt_ns=exp.dt_ns)
     n = exp.n_steps()
-    assert all(len(msgs[t]) == n for t in PER_STEP), 'a late command was lost'
+    assert all(len(msgs[t]) == n for t in step_topics(msgs)), 'a late command was lost'
     status = [decode(d, '/plant/status').position for _, d in msgs['/plant/status']]
     labels = decode(msgs['/plant/status'][0][1], '/plant/status').name
     i = {name: labels.index(name) for name in ('missing', 'late', 'safe_action', 'step')}

@@ -3,8 +3,9 @@
 Fast tests (no ROS): the runtime parameters file quotes whatever a path holds, domain lock files
 that are directories or symlinks are skipped (never written through), an untrustworthy lock
 directory is refused, a lease lives while a child that inherited it lives, a table shorter than
-the run fails it. Through real processes: ``--out`` and experiment file names that YAML would
-misread reach the recorder intact.
+the run fails it, and so does a hole in its middle (the recorder's ledger finds them). Through
+real processes: ``--out`` and experiment file names that YAML would misread reach the recorder
+intact.
 """
 
 from __future__ import annotations
@@ -158,6 +159,57 @@ def test_a_table_shorter_than_the_run_fails_it(tmp_path: Path, capsys: pytest.Ca
     err = capsys.readouterr().err
     assert f'error: the bag holds {n - 10} of the {n} steps the graph ran' in err
     assert (tmp_path / 'run' / 'table.csv').exists()
+
+
+def test_a_hole_in_the_middle_of_the_bag_fails_the_run(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """Steps lost in the middle (later ones recorded, the table as long as the run) fail it,
+    as a short tail does: rows = steps is not enough."""
+    from test_bag import run_messages, write_bag
+
+    from cartpend_ros.core.loop import simulate
+    from cartpend_ros.experiment import load_experiment
+    from cartpend_ros.graph import analyze_into
+
+    exp = load_experiment(PAPER, {'duration': 0.05})
+    n = exp.n_steps()
+    messages = run_messages(exp, simulate(exp).columns)
+    lost = range(20 * exp.dt_ns, 27 * exp.dt_ns)
+    keep = [(t, d) for t, d in messages if t != '/joint_states' or _stamp_ns(d) not in lost]
+    write_bag(tmp_path / 'bag', exp, keep)
+    assert analyze_into(tmp_path / 'bag', tmp_path / 'run', n) == 1
+    err = capsys.readouterr().err
+    assert 'error: the bag lacks steps the graph ran, in the middle' in err
+    assert '/joint_states 7' in err
+    assert (tmp_path / 'run' / 'table.csv').exists()
+
+
+def test_the_recorders_ledger_finds_holes_not_only_a_short_tail() -> None:
+    from cartpend_ros.nodes.steps import StepLedger, describe_holes
+
+    dt = 1_000_000
+    led = StepLedger(dt, 1000)
+    assert not any(led.add(k * dt) for k in range(552))
+    assert led.add(559 * dt)  # steps 552-558 never came
+    assert led.add(560 * dt)  # beyond the hole as well
+    assert (led.prefix, led.received, led.last) == (552, 554, 560)
+    assert led.holes() == [(552, 558)]
+    assert describe_holes({'/joint_states': led}, ['/joint_states']) == (
+        '/joint_states: steps 552-558 (7 missing before step 560)')
+    for k in (552, 555):
+        led.add(k * dt)
+    assert led.holes() == [(553, 554), (556, 558)]
+    for k in (553, 554, 556, 557, 558):
+        led.add(k * dt)
+    assert (led.prefix, led.holes(), describe_holes({'t': led}, ['t'])) == (561, [], '')
+    # duplicates, stamps between steps or outside the run are no step of it
+    for stamp in (3 * dt, 560 * dt, 561 * dt + 1, -dt, 100_000 * dt):
+        assert not led.add(stamp)
+    assert (led.extra, led.prefix) == (5, 561)
+    short = StepLedger(dt, 3)
+    for k in range(3):
+        short.add(k * dt)
+    assert short.complete() and short.holes() == []
 
 
 def _stamp_ns(data: bytes) -> int:

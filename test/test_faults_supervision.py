@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -26,6 +27,7 @@ from test_faults import (
     run_pids,
     signal_node,
     start_run,
+    step_topics,
     wait_for,
     wait_running,
 )
@@ -53,8 +55,16 @@ def test_a_stopped_plant_or_recorder_ends_the_run(tmp_path: Path, node: str, mod
     assert f"error: node '{node}' hung (process stopped for" in err
     assert 'Traceback' not in err
     assert_no_leftovers(rundir)
-    check_readable(rundir / 'bag', dt_ns=10_000_000 if mode == 'realtime' else 1_000_000)
+    msgs = check_readable(rundir / 'bag', dt_ns=10_000_000 if mode == 'realtime' else 1_000_000)
     assert (rundir / 'bag' / 'metadata.yaml').exists()
+    if node == 'recorder':
+        # The plant was held back at step K (flow control) while the recorder was stopped;
+        # every step it published before that is in the bag, none lost to the recorder's
+        # transport meanwhile (the writers resend it before they go).
+        held = int(re.search(r'at step (\d+)', err).group(1))  # type: ignore[union-attr]
+        short = {t: len(msgs[t]) for t in step_topics(msgs) if len(msgs[t]) < held}
+        assert not short, f'the plant published steps 0 ... {held - 1}; the bag holds {short}'
+        assert 'missing in the middle' not in (rundir / 'logs' / 'recorder.log').read_text()
 
 
 # -- the supervisor killed -------------------------------------------------------------------

@@ -7,6 +7,12 @@ memory, discovery by unicast to 127.0.0.1 only (no multicast locator), so no soc
 bound to another address. ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is ``SYSTEM_DEFAULT`` under it: rmw's
 ``LOCALHOST`` range adds Fast DDS's built-in transports back (measured with Fast DDS 2.14: a
 socket on 0.0.0.0 and one on the external interface per participant).
+
+Every writer announces what it holds (a heartbeat) every ``HEARTBEAT_MS`` instead of Fast
+DDS's 3 s: a reader learns of a message the transport dropped (a full shared-memory port, a
+starved or stopped recorder) and asks for it again within that time, not 3 s later; and a node
+that waits at its end for its messages to be acknowledged (``nodes/delivery.py``) is answered
+as soon.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from pathlib import Path
 PROFILE_NAME = 'fastdds_localhost.xml'
 PROFILE_ENV = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 MAX_PARTICIPANTS = 32  # initial peers: participant IDs 0..31 on 127.0.0.1 (a run uses 5)
+HEARTBEAT_MS = 100  # reliable writers' heartbeat period (Fast DDS default: 3 s)
 
 PROFILE_XML = f'''<?xml version="1.0" encoding="UTF-8"?>
 <!-- cartpend_ros: a run's participants reach each other on this machine only. -->
@@ -57,6 +64,13 @@ PROFILE_XML = f'''<?xml version="1.0" encoding="UTF-8"?>
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+    <data_writer profile_name="cartpend_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec><nanosec>{HEARTBEAT_MS * 1_000_000}</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
 '''

@@ -310,6 +310,14 @@ def _failure(procs: dict[str, NodeProcess], p: NodeProcess, code: int | None,
 
 
 def _stop_all(procs: dict[str, NodeProcess]) -> None:
+    """Stop every node, the recorder last. A stopped (SIGSTOP-ed) recorder is resumed first:
+    each node, before it goes, waits (bounded) for the recorder to acknowledge what it
+    published, and resends what the recorder's transport dropped meanwhile
+    (``nodes/delivery.py``); stopped writers first and a recorder resumed last would leave
+    holes in the middle of the bag."""
+    recorder = procs.get(topology.RECORDER.name)
+    if recorder is not None and recorder.alive():
+        recorder.signal_group(signal.SIGCONT)
     for name in (*STOP_ORDER, topology.RECORDER.name):
         if name in procs:
             procs[name].stop()
@@ -365,8 +373,9 @@ def analyze_into(bag: Path, rundir: Path, n_steps: int | None = None, *,
                  quiet: bool = False) -> int:
     """Read the bag of a run and write its table, metrics, figures and report into rundir.
 
-    ``n_steps``: the steps the run ran; a table with fewer rows is a failed run (exit 1, the
-    run directory is still written), never a warning only.
+    ``n_steps``: the steps the run ran; a table with fewer rows, or (lockstep, where every
+    step topic has one message per step) rows without a message of a topic in the middle, is a
+    failed run (exit 1, the run directory is still written), never a warning only.
     """
     from cartpend_ros.analysis.bag import read_bag
     from cartpend_ros.analysis.rundir import write_run_dir
@@ -382,5 +391,11 @@ def analyze_into(bag: Path, rundir: Path, n_steps: int | None = None, *,
         if not quiet:
             print(f'error: the bag holds {rows} of the {n_steps} steps the graph ran; '
                   f'see {rundir / "table.csv"}', file=sys.stderr)
+        return 1
+    if n_steps is not None and data.experiment.mode == 'lockstep' and data.missing_steps:
+        if not quiet:
+            holes = ', '.join(f'{t} {k}' for t, k in data.missing_steps.items())
+            print(f'error: the bag lacks steps the graph ran, in the middle (steps without a '
+                  f'message: {holes}); see {rundir / "table.csv"}', file=sys.stderr)
         return 1
     return 0

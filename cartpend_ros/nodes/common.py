@@ -59,6 +59,7 @@ from cartpend_ros.nodes.announce import (
     parse_announcement,
     waiting_text,
 )
+from cartpend_ros.nodes.delivery import deliver
 from cartpend_ros.nodes.realtime import (
     process_threads,
     set_background,
@@ -482,6 +483,13 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
         self._end_timer = self.create_timer(END_CHECK_S, check, clock=self._steady())
 
     # -- ending ---------------------------------------------------------------------------
+    def request_stop(self, signum: int) -> None:
+        """SIGINT or SIGTERM once the node is built: end the spin (exit 0 unless the node has
+        failed already); the context stays valid for what comes after the spin
+        (:func:`~cartpend_ros.nodes.delivery.deliver`)."""
+        if not self.done.done():
+            self.done.set_result(self.exit_code)
+
     def close(self) -> None:
         """Release what the node holds (the recorder closes its bag) before destruction."""
 
@@ -535,6 +543,7 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
                 print(notice, file=sys.stderr, flush=True)
             with building:
                 node = factory(argv)
+                building.then = node.request_stop  # SIGINT/SIGTERM from now on
         except InputError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 2
@@ -572,7 +581,10 @@ def run_node(factory: Callable[[Sequence[str]], GraphNode], args: Sequence[str] 
             code = 1
     finally:
         if node is not None:
-            node.close()
-            node.destroy_node()
+            try:
+                deliver(node)
+            finally:
+                node.close()
+                node.destroy_node()
         rclpy.try_shutdown()
     return code

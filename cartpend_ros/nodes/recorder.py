@@ -21,6 +21,10 @@ progress on ``/recorder/progress`` carries the same identity, ``[recorded, run]`
 
 When the plant announces ``done``, the recorder waits until every per-step topic holds one
 message per step (or a grace period passes), closes the bag, reports the check and exits.
+Progress and completeness are per step, not counts (:mod:`~cartpend_ros.nodes.steps`): a step
+that never arrived while later ones did is a hole in the middle of the bag; the recorder logs it
+when it sees it, names it in the bag's ``custom_data`` (``cartpend_ros.missing_steps``) and in
+its final check, which then fails (exit 1).
 """
 
 from __future__ import annotations
@@ -43,7 +47,9 @@ from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.nodes.announce import recorded_experiment
 from cartpend_ros.nodes.common import GraphNode, RCLError, message_class, run_node
+from cartpend_ros.nodes.delivery import RECORDER_SINK
 from cartpend_ros.nodes.messages import codec, decode_joint_state, raw_stamp_ns
+from cartpend_ros.nodes.steps import StepLedger, describe_holes
 from cartpend_ros.thirdparty import ChunkedMcapWriter
 
 DRAIN_PERIOD_S = 0.01  # the data subscriptions are drained this often (steady clock)
@@ -94,6 +100,8 @@ class RecorderNode(GraphNode):
         self.per_step = [t.name for t in self.graph.per_step(self.exp.mode == 'realtime')]
         self.conns: dict[str, Any] = {}
         self.counts = dict.fromkeys(self.topics, 0)
+        self.ledgers = {t: StepLedger(exp.dt_ns, self.n_steps) for t in self.per_step}
+        self.holes_logged: set[str] = set()
         self.status_layout = codec(topology.PLANT_STATUS)
         assert topology.PLANT_STATUS.layout is not None
         self.done_index = topology.PLANT_STATUS.layout.index('done')
@@ -101,7 +109,7 @@ class RecorderNode(GraphNode):
         self.foreign = 0  # statuses of another run, dropped
         # The data subscriptions live on a node that is never spun (see the module docstring);
         # global --ros-args (remappings) apply to it as to the recorder.
-        self.sink = Node('recorder_sink', context=self.context)
+        self.sink = Node(RECORDER_SINK, context=self.context)
         self.subs: list[tuple[str, Any, Any]] = []  # topic, handle, type
         for t in recorded:
             sub = self.subscription(t, _never_called, node=self.sink)
@@ -173,6 +181,7 @@ class RecorderNode(GraphNode):
         status = topology.PLANT_STATUS.name
         for i, (topic, handle, msg_type) in enumerate(self.subs):
             conn = self.conns[topic]
+            ledger = self.ledgers.get(topic)
             n = 0
             while (got := handle.take_message(msg_type, True)) is not None:
                 data = got[0]
@@ -183,7 +192,13 @@ class RecorderNode(GraphNode):
                         continue
                     if self.done_at is None and values[self.done_index] != 0.0:
                         self.done_at = time.monotonic()
-                batch.append((raw_stamp_ns(data), i, conn, data))
+                stamp = raw_stamp_ns(data)
+                if ledger is not None and ledger.add(stamp) and topic not in self.holes_logged:
+                    self.holes_logged.add(topic)
+                    self.get_logger().error(
+                        f'{topic}: step {stamp // self.exp.dt_ns} arrived while step '
+                        f'{ledger.prefix} never did: a hole in the bag (see the final check)')
+                batch.append((stamp, i, conn, data))
                 n += 1
             counts[topic] += n
         if not batch:
@@ -197,7 +212,7 @@ class RecorderNode(GraphNode):
     def publish_progress(self) -> None:
         """Steps fully recorded (the minimum over the per-step topics) and the run identity,
         for the plant."""
-        done = min((self.counts[t] for t in self.per_step), default=0)
+        done = min((led.prefix for led in self.ledgers.values()), default=0)
         if done != self.progress_msg.data[0]:
             self.progress_msg.data[0] = done
             try:
@@ -207,8 +222,8 @@ class RecorderNode(GraphNode):
                     raise  # after a shutdown (SIGTERM) nobody waits for the progress
 
     def complete(self) -> bool:
-        """Every per-step topic holds one message per step."""
-        return all(self.counts[t] >= self.n_steps for t in self.per_step)
+        """Every per-step topic holds every step."""
+        return all(led.complete() for led in self.ledgers.values())
 
     def on_timer(self) -> None:
         # drain() publishes the progress after every batch (the minimum over all per-step
@@ -226,22 +241,30 @@ class RecorderNode(GraphNode):
             if self.foreign:
                 self.get_logger().warning(f'{self.foreign} status message(s) of another run '
                                           'dropped')
-            bad = {t: self.counts[t] for t in self.per_step if self.counts[t] != self.n_steps}
+            bad = {t: self.counts[t] for t in self.per_step
+                   if self.counts[t] != self.n_steps or not self.ledgers[t].complete()}
             if bad:
+                holes = describe_holes(self.ledgers, self.per_step)
                 self.finish(1, f'bag {self.path} incomplete: expected {self.n_steps} messages '
-                            f'per step topic, got {bad}')
+                            f'per step topic, got {bad}'
+                            + (f'; missing in the middle: {holes}' if holes else ''))
             else:
                 self.finish(0, f'bag {self.path} closed: every topic has one message per step '
                             f'({self.n_steps} steps)')
 
     def close(self) -> None:
-        """Write what is still queued and close the bag (also after a shutdown: SIGTERM)."""
+        """Write what is still queued and close the bag (also after a shutdown: SIGTERM); the
+        holes found, if any, go into the log and the bag's ``custom_data``."""
         if not self.closed:
             try:
                 self.drain()
             finally:
                 self.closed = True
                 if self.writer is not None:
+                    if holes := describe_holes(self.ledgers, self.per_step):
+                        self.get_logger().error(f'bag {self.path}: steps missing in the '
+                                                f'middle: {holes}')
+                        self.writer.set_custom_data('cartpend_ros.missing_steps', holes)
                     self.writer.close()
 
     def destroy_node(self) -> None:

@@ -1,14 +1,15 @@
-"""Starting a node: rclpy's init without rcl's doubled error lines, and interruptible building."""
+"""Starting a node: rclpy's init without rcl's doubled error lines, interruptible building, and
+SIGINT / SIGTERM as a request to stop once it is built."""
 
 from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import rclpy
-from rclpy.signals import SignalHandlerOptions, install_signal_handlers
+from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['Interruptible', 'init_quietly', 'rcl_reason']
 
@@ -47,10 +48,17 @@ def init_quietly(argv: Sequence[str]) -> None:
 
 
 class Interruptible:
-    """SIGINT and SIGTERM raise KeyboardInterrupt while the node is built (rclpy's handlers,
-    installed after, would only shut the context down and let a first-start compilation of the
-    core run on for seconds); an interruption is remembered, and what it breaks (numba's
-    half-done compilation) is not reported."""
+    """SIGINT and SIGTERM raise KeyboardInterrupt while the node is built (rclpy's handlers
+    would only shut the context down and let a first-start compilation of the core run on for
+    seconds); an interruption is remembered, and what it breaks (numba's half-done compilation)
+    is not reported.
+
+    Once the node is built (:attr:`then` set before the block ends), the two signals call
+    ``then(signum)`` instead: the node ends its spin by itself with its context still valid,
+    so it can wait for its last messages to be delivered before it goes. rclpy's own handlers
+    are never installed: they shut the context down at once, and a publisher of a shut-down
+    context can no longer tell whether the recorder has what it published.
+    """
 
     SIGNALS = ('SIGINT', 'SIGTERM')
 
@@ -58,6 +66,7 @@ class Interruptible:
         import signal
 
         self.signum = 0
+        self.then: Callable[[int], None] | None = None
         self.old = {getattr(signal, s): signal.getsignal(getattr(signal, s)) for s in self.SIGNALS}
 
     def __enter__(self) -> Interruptible:
@@ -76,6 +85,14 @@ class Interruptible:
     def __exit__(self, *exc: object) -> None:
         import signal
 
-        for s, h in self.old.items():
-            signal.signal(s, h)
-        install_signal_handlers(SignalHandlerOptions.ALL)
+        then = self.then
+        if then is None:
+            for s, h in self.old.items():
+                signal.signal(s, h)
+            return
+
+        def request_stop(signum: int, frame: Any) -> None:  # main thread, between bytecodes
+            then(signum)
+
+        for s in self.old:
+            signal.signal(s, request_stop)

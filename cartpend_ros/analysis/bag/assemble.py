@@ -94,10 +94,11 @@ def _before_plant_state(scan: Scan, sources: dict[str, tuple[str, str, str]],
                         f'{", ".join(moved)} are read from {measured} and {topology.EFFORT.name}')
 
 
-def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str]
-              ) -> dict[str, F64]:
+def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str],
+              holes: dict[str, int] | None = None) -> dict[str, F64]:
     """The run table of a scanned bag, in the order of ``core.columns.table_columns(n)``,
-    then the realtime columns for a realtime run. Warnings are appended to ``warnings``."""
+    then the realtime columns for a realtime run. Warnings are appended to ``warnings``; per
+    topic that feeds the table, the rows without a message of it go into ``holes``."""
     from cartpend_ros.core.params import n_features
 
     dt_ns, n_steps = exp.dt_ns, exp.n_steps()
@@ -159,6 +160,8 @@ def run_table(exp: Experiment, scan: Scan, salvaged: bool, warnings: list[str]
         warnings.append(f'{topic}: {why}; {", ".join(cols)} NaN in all {rows} rows')
     for topic, mask in present.items():
         gaps = rows - int(np.count_nonzero(mask))
+        if gaps and holes is not None:
+            holes[topic] = gaps
         if gaps:
             first = int(np.flatnonzero(~mask)[0])
             cols = [c for c in names if c in sources and sources[c][0] == topic]

@@ -33,6 +33,7 @@ class BagData:
     warnings : one line each: missing steps, salvage, inconsistencies.
     n_messages : messages read, on every topic.
     salvaged : the bag was not closed (truncated MCAP); read up to its last complete chunk.
+    missing_steps : topic -> rows of the table without a message of that topic (NaN cells).
     path : the bag: its directory (also when one of its ``.mcap`` files was given), or a
         ``.mcap`` file that is not part of a rosbag2 directory.
     """
@@ -43,6 +44,7 @@ class BagData:
     n_messages: int = 0
     salvaged: bool = False
     path: Path = field(default_factory=Path)
+    missing_steps: dict[str, int] = field(default_factory=dict)
 
     @property
     def n_rows(self) -> int:
@@ -91,6 +93,8 @@ def read_bag(path: str | Path) -> BagData:
         warnings.append(f'the seat(s) {outside} were held by outside node(s): the experiment '
                         'gives their sections as the recorder read them from the parameters '
                         'files, not what those nodes ran')
+    if missing := custom.get('cartpend_ros.missing_steps', ''):
+        warnings.append(f'the recorder found steps missing in the middle of the bag: {missing}')
     for topic, why in scan.bad_topics.items():
         warnings.append(f'{topic}: ignored, {why}')
     if STATE_TOPIC not in scan.decoders or not scan.counts.get(STATE_TOPIC):
@@ -106,12 +110,13 @@ def read_bag(path: str | Path) -> BagData:
     if isinstance(listed, int) and not salvaged and listed != scan.n_messages:
         warnings.append(f'metadata.yaml counts {listed} messages, the MCAP holds '
                         f'{scan.n_messages}')
-    columns = run_table(exp, scan, salvaged, warnings)
+    holes: dict[str, int] = {}
+    columns = run_table(exp, scan, salvaged, warnings, holes)
     if not len(columns['t']):
         msg = (f'bag {where}: no {STATE_TOPIC} message stamped on a step of the run (t = k dt '
                f'for k = 0 ... {exp.n_steps() - 1}, dt = {exp.dt_ns} ns); nothing to tabulate')
         raise BagError(msg)
-    return BagData(exp, columns, warnings, scan.n_messages, salvaged, loc.root)
+    return BagData(exp, columns, warnings, scan.n_messages, salvaged, loc.root, holes)
 
 
 def _experiment(scan: Scan, loc: BagFiles) -> Experiment:
