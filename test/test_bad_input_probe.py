@@ -4,8 +4,9 @@
 timeout, and :func:`assert_refused` checks what every refusal promises (docs/faults.md, "Bad
 input"): exit 2, exactly one stderr line ``error: ...`` naming the culprit, no traceback,
 nothing written, changed or deleted in the scratch directory, within the time and memory bound.
-The timeout is a bound, not a measured wall time: it is generous because the suite runs on a
-loaded 2-core machine.
+The time bound is the promise's 5 s as CPU time of the probe (user + system, imports
+included): the work a refusal does, which the suite's loaded 2-core machine does not stretch.
+The timeout is a bound, not a measured wall time: it is generous for the same reason.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 import pytest
 
 MEMORY = 500 * 2**20  # bytes of address space a refusal may use
+CPU_S = 5.0  # CPU seconds a refusal may use
 TIMEOUT = 20.0  # s
 
 _WRAPPER = '''
@@ -31,8 +33,9 @@ out = os.environ.pop('PROBE_RSS')
 def _peak():  # VmHWM: this program's peak RSS (ru_maxrss would include the parent's at fork)
     with open('/proc/self/status') as f:
         kb = next(line.split()[1] for line in f if line.startswith('VmHWM:'))
+    t = os.times()
     with open(out, 'w') as f:
-        f.write(kb)
+        f.write(f'{kb} {t.user + t.system!r}')
 atexit.register(_peak)
 sys.argv = ['cartpend', *sys.argv[1:]]
 runpy.run_module('cartpend_ros.cli', run_name='__main__', alter_sys=True)
@@ -48,6 +51,7 @@ class Probe:
     stderr: str
     seconds: float
     max_rss: int  # bytes
+    cpu_s: float = -1.0  # CPU time of the probe, user + system
 
     @property
     def lines(self) -> list[str]:
@@ -75,11 +79,12 @@ def probe(argv: list[str], cwd: Path, *, env: dict[str, str] | None = None,
                           capture_output=True, text=True, timeout=timeout, check=False)
     seconds = time.monotonic() - start
     try:
-        max_rss = int(rss.read_text()) * 1024
+        kb, cpu = rss.read_text().split()
+        max_rss, cpu_s = int(kb) * 1024, float(cpu)
         rss.unlink()
     except (OSError, ValueError):
-        max_rss = -1
-    return Probe(proc.returncode, proc.stdout, proc.stderr, seconds, max_rss)
+        max_rss, cpu_s = -1, -1.0
+    return Probe(proc.returncode, proc.stdout, proc.stderr, seconds, max_rss, cpu_s)
 
 
 def assert_refused(p: Probe, culprit: str | tuple[str, ...]) -> str:
@@ -93,6 +98,7 @@ def assert_refused(p: Probe, culprit: str | tuple[str, ...]) -> str:
         assert c in line, f'{c!r} not named in {line!r}'
     assert p.stdout == ''
     assert 0 < p.max_rss < MEMORY, p.max_rss
+    assert 0 < p.cpu_s < CPU_S, f'{p.cpu_s:.1f} s of CPU for the refusal (bound {CPU_S} s)'
     return line
 
 
@@ -122,6 +128,7 @@ def test_the_probe_sees_a_good_command(tmp_path: Path) -> None:
     p = probe(['--help'], tmp_path)
     assert p.code == 0 and 'cartpend' in p.stdout
     assert 0 < p.max_rss < MEMORY
+    assert 0 < p.cpu_s < CPU_S
 
 
 @pytest.mark.parametrize('argv', [['sim', 'nosuch.yaml', '--out', 'out']])

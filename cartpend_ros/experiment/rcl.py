@@ -148,8 +148,17 @@ def _float_fix(text: str, value: float) -> str:
     return out
 
 
+# A decimal double both read alike (PyYAML's float needs the point and a signed exponent; rcl's
+# strtol stops at the point): the usual element of a long list, typed without the full rules.
+_PLAIN_DOUBLE = re.compile(r'[+-]?[0-9]+\.[0-9]+(?:[eE][+-][0-9]+)?')
+
+
 def plain_value(text: str, label: str, where: Where) -> Scalar:
     """Type a plain scalar by rcl's rules; refuse what PyYAML would read differently."""
+    if _PLAIN_DOUBLE.fullmatch(text):
+        x = float(text)
+        if sys.float_info.min <= abs(x) < math.inf:  # else: zero, ERANGE, non-finite below
+            return x
     value = rcl_scalar(text)
     pkind, pvalue = _pyyaml_plain(text)
     if pkind == 'null':
