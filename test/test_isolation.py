@@ -72,6 +72,24 @@ def test_a_lease_held_by_another_process_is_not_reused(tmp_path: Path) -> None:
     lease.close()
 
 
+def test_the_profiles_durations_are_valid_fast_dds_durations() -> None:
+    """Every <nanosec> of the run's profile is below one second (an invalid one makes Fast DDS
+    spin at full CPU before any node starts), and durations split into seconds and the rest."""
+    import xml.etree.ElementTree as ET
+
+    from cartpend_ros.graph.dds import HEARTBEAT_MS, PROFILE_XML, duration_xml
+
+    assert duration_xml(100) == '<sec>0</sec><nanosec>100000000</nanosec>'
+    assert duration_xml(3000) == '<sec>3</sec><nanosec>0</nanosec>'
+    assert duration_xml(1500) == '<sec>1</sec><nanosec>500000000</nanosec>'
+    with pytest.raises(ValueError, match='-1 ms'):
+        duration_xml(-1)
+    nanos = [int(e.text or '') for e in ET.fromstring(PROFILE_XML).iter()
+             if e.tag.endswith('nanosec')]
+    assert nanos and all(0 <= n < 1_000_000_000 for n in nanos)
+    assert duration_xml(HEARTBEAT_MS) in PROFILE_XML
+
+
 def test_graph_environment_is_local_and_per_run(tmp_path: Path) -> None:
     from cartpend_ros.graph.dds import PROFILE_ENV, write_profile
 

@@ -28,6 +28,16 @@ PROFILE_ENV = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'
 MAX_PARTICIPANTS = 32  # initial peers: participant IDs 0..31 on 127.0.0.1 (a run uses 5)
 HEARTBEAT_MS = 100  # reliable writers' heartbeat period (Fast DDS default: 3 s)
 
+
+def duration_xml(ms: int) -> str:
+    """A Fast DDS XML duration of ``ms`` milliseconds: whole seconds and the nanoseconds below
+    one second (Fast DDS takes a nanosec of 10^9 or more for invalid, and then spins at full CPU
+    in the first participant's creation instead of failing)."""
+    if ms < 0:
+        raise ValueError(f'a duration of {ms} ms')
+    return f'<sec>{ms // 1000}</sec><nanosec>{(ms % 1000) * 1_000_000}</nanosec>'
+
+
 PROFILE_XML = f'''<?xml version="1.0" encoding="UTF-8"?>
 <!-- cartpend_ros: a run's participants reach each other on this machine only. -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -67,7 +77,7 @@ PROFILE_XML = f'''<?xml version="1.0" encoding="UTF-8"?>
     <data_writer profile_name="cartpend_writer" is_default_profile="true">
       <times>
         <heartbeatPeriod>
-          <sec>0</sec><nanosec>{HEARTBEAT_MS * 1_000_000}</nanosec>
+          {duration_xml(HEARTBEAT_MS)}
         </heartbeatPeriod>
       </times>
     </data_writer>
