@@ -212,6 +212,10 @@ def main() -> int:
         res[name] = json.loads((BENCH / out).read_text())
     if not only or 'design' in only:
         res['design'] = design_time()
+    elif (BENCH / 'results.json').exists():  # a subset run keeps the last design time
+        last = json.loads((BENCH / 'results.json').read_text())
+        if 'design' in last:
+            res['design'] = last['design']
     (BENCH / 'results.json').write_text(json.dumps(res, indent=2) + '\n')
     (BENCH / 'results.md').write_text(render(res))
     print((BENCH / 'results.md').read_text())
