@@ -200,7 +200,11 @@ def test_an_outside_state_feedback_controller_equals_simulate_in_lockstep(tmp_pa
     info = json.loads((rundir / 'run.json').read_text())
     assert f'ROS_DOMAIN_ID={info["domain_id"]}' in err
     assert err.index('ROS_DOMAIN_ID=') < err.index('outside ismc_controller: seen')
-    assert 'state_feedback_controller' in err and 'done: 1000 commands' in node_out
+    # named from the DDS graph; 'unnamed yet' when its endpoints were discovered before its
+    # node's name, 'stepping' when the loop began before the seat check (as for the attacker)
+    assert re.search(r'outside ismc_controller: seen \((state_feedback_controller|unnamed yet|'
+                     r'stepping)\)', err), err
+    assert 'done: 1000 commands' in node_out, node_out
     got, want = _table(rundir), _offline(rundir)
     assert len(got['t']) == 1000
     for col in (*STATE, *REFERENCE, 'effort_cmd', 'effort', 'attack'):
