@@ -60,11 +60,9 @@ def detect_sample(columns: Mapping[str, np.ndarray], exp: Experiment
     """The detection metrics of one run at its configured thresholds, and the run reduced on
     the grids (labelled with its attack type)."""
     from cartpend_ros.analysis.detection import attack_window, detection_metrics
-    from cartpend_ros.core.detection import detect, recorded_detection
+    from cartpend_ros.core.detection import recorded_detection
 
-    # the kernel's detector columns, else the compiled detector over the table's inputs
-    d = (recorded_detection(columns, exp) if all(c in columns for c in DETECTOR_COLUMNS)
-         else detect(columns, exp, detector_config(exp)))
+    d = recorded_detection(columns, exp)  # the detector's columns, computed in the kernel
     n = int(d.z.size)
     window = attack_window(columns, exp, n)
     stats = {t: getattr(d, t) for t in TESTS}
