@@ -13,7 +13,7 @@ measurement runs in its own child process (so its peak RSS is its own, and one t
   table (what the sweep's chunks compute), in one call; and ``simulate_batch`` of 200 x 20 s
   recording every column (the default) and only t, x, theta;
 - ``cluster``: the same sweep through ``--scheduler`` on a ``LocalCluster`` of 2 worker
-  processes with one thread each;
+  processes with one thread each (and one numba thread each: ``NUMBA_NUM_THREADS=1``);
 - ``rss``: peak RSS of sweeps (no figures) of growing sample counts at a short duration
   (5,000 and 100,000 samples of 1 s), and of one sample count at growing durations (500
   samples of 1 s and of 60 s), to show what the memory depends on.
@@ -125,6 +125,9 @@ def child_cluster(samples: int, duration: float, seed: int) -> dict[str, Any]:
     """The sweep through ``--scheduler`` on a LocalCluster of 2 worker processes."""
     from distributed import Client, LocalCluster
 
+    # one numba thread per worker process (as many as its one Dask thread): two workers of
+    # the default two threads each would run four threads on the two cores
+    os.environ['NUMBA_NUM_THREADS'] = '1'
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                            dashboard_address=None)
     client = Client(cluster)  # type: ignore[no-untyped-call]

@@ -15,7 +15,11 @@ step), with 1 lane (how ``simulate`` and the nodes call it) and with ``LANES`` l
 - ``attack_step`` (nn, with its own Psi) and ``attack_from_psi`` (Psi passed on);
 - the whole batch kernel (``simulate_batch``, one thread) one feature at a time: the bare
   step, lambda_min(M), the streamed metrics, recording t, x, theta, recording every column
-  (:func:`batch_profile`; ``--batch`` runs only this).
+  (:func:`batch_profile`; ``--batch`` runs only this);
+- the same kernel on the same 256 experiments cut into tiles of 16 to 256 lanes (a sweep's
+  step: metrics streamed, lambda_min; :func:`lanes_profile`; ``--lanes`` runs only this): what
+  a step costs whatever its width (the loop set-up of each equation, the shared reference
+  model) is shared by the lanes of a tile.
 
 ``bench/bench_core.py`` calls :func:`profile` unless ``--no-profile``; run alone it prints the
 table. Figures move with the load of the machine; compare pieces of one run.
@@ -238,7 +242,7 @@ def batch_profile(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
     from cartpend_ros.core.loop import simulate_batch
     from cartpend_ros.sweep import build_design, validate
 
-    lanes = LANES * (1 if quick else 2)
+    lanes = 32 if quick else 64  # one tile of as many lanes (loop.tile_lanes, 1 thread)
     duration = 2.0 if quick else 10.0
     exps = validate(build_design(ROOT / 'config' / 'paper.yaml',
                                  ['fdi_attacker.attack.W[1]=uniform(-2.0, 2.0)',
@@ -281,20 +285,65 @@ def batch_profile(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
             'duration_s': duration, 'markdown': '\n'.join(lines)}
 
 
+def lanes_profile(quick: bool = False, repeats: int = 3,
+                  widths: tuple[int, ...] = (16, 32, 64, 128, 256)) -> dict[str, Any]:
+    """CPU ns per lane-step of a sweep's step (metrics streamed, lambda_min) on one thread,
+    the same experiments in tiles of each width in turn (``loop.LANES`` set for the call),
+    best of ``repeats`` rounds."""
+    import numba
+
+    from cartpend_ros.core import loop
+    from cartpend_ros.sweep import build_design, validate
+
+    n_exp = max(widths)
+    duration = 1.0 if quick else 4.0
+    exps = validate(build_design(ROOT / 'config' / 'paper.yaml',
+                                 ['fdi_attacker.attack.W[1]=uniform(-2.0, 2.0)',
+                                  'ismc_controller.c2=uniform(0.5, 3.0)'],
+                                 samples=n_exp, seed=1, duration=duration))
+    steps = exps[0].n_steps() * n_exp
+    settle = [duration / 2] * n_exp
+    threads, most = numba.get_num_threads(), loop.LANES
+    best = dict.fromkeys(widths, float('inf'))
+    numba.set_num_threads(1)
+    try:
+        loop.simulate_batch(exps[:1], 0.01, record=(), with_lambda=True, settle_times=[0.005])
+        for _ in range(repeats):
+            for w in widths:
+                loop.LANES = w
+                c = time.process_time()
+                loop.simulate_batch(exps, record=(), with_lambda=True, settle_times=settle)
+                best[w] = min(best[w], time.process_time() - c)
+    finally:
+        numba.set_num_threads(threads)
+        loop.LANES = most
+    cpu = {w: v / steps * 1e9 for w, v in best.items()}
+    lines = [f'| lanes per tile ({n_exp} experiments x {duration:g} s, 1 thread, metrics '
+             'streamed, lambda_min) | CPU ns per lane-step |', '|---:|---:|']
+    lines += [f'| {w} | {v:.0f} |' for w, v in cpu.items()]
+    return {'cpu_ns_per_lane_step': {str(w): v for w, v in cpu.items()}, 'experiments': n_exp,
+            'duration_s': duration, 'markdown': '\n'.join(lines)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true')
     ap.add_argument('--json', action='store_true')
     ap.add_argument('--batch', action='store_true', help='only the whole-kernel cases')
+    ap.add_argument('--lanes', action='store_true', help='only the tile widths')
     args = ap.parse_args()
-    res = {} if args.batch else profile(quick=args.quick)
-    res['batch'] = batch_profile(quick=args.quick)
+    res = {} if (args.batch or args.lanes) else profile(quick=args.quick)
+    if not args.lanes:
+        res['batch'] = batch_profile(quick=args.quick)
+    if not args.batch:
+        res['lanes'] = lanes_profile(quick=args.quick)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
-        print(res.get('markdown', ''))
-        print()
-        print(res['batch']['markdown'])
+        for part in (res, res.get('batch', {}), res.get('lanes', {})):
+            if part.get('markdown'):
+                print(part['markdown'])
+                print()
     return 0
 
 

@@ -207,15 +207,38 @@ def test_batch_equals_simulate_bit_for_bit() -> None:
         assert not np.array_equal(effort[i], effort[0]), i
 
 
-def test_lanes_of_a_batch_equal_the_experiments_run_alone() -> None:
-    """More experiments of one group than a thread steps together (loop.LANES): full tiles, a
-    partial one, per-lane gains, weights, initial errors, attack types and activations, a lane
-    that diverges mid-tile; every lane equals its experiment run alone, bit for bit."""
-    from cartpend_ros.core.loop import LANES
+def test_tiles_spread_a_group_evenly_over_the_threads() -> None:
+    """A group is cut into one tile per thread when it fits in ``LANES`` lanes, else into as
+    few more as it needs, all about the same width."""
+    from cartpend_ros.core.loop import LANES, tile_lanes
 
+    assert tile_lanes(1, 2) == 1
+    assert tile_lanes(250, 2) == 125
+    assert tile_lanes(251, 2) == 126  # 126 + 125
+    assert tile_lanes(2 * LANES, 2) == LANES
+    assert tile_lanes(2 * LANES + 2, 2) == (LANES + 1 + 1) // 2  # 2 tiles a thread
+    assert tile_lanes(7, 1, most=3) == 3  # 3 + 3 + 1
+    for n in range(1, 70):
+        for threads in (1, 2, 3):
+            lanes = tile_lanes(n, threads, most=8)
+            assert 1 <= lanes <= 8
+            tiles = -(-n // lanes)
+            per_thread = -(-n // threads)
+            assert tiles <= threads * -(-per_thread // 8)  # no more tiles than needed
+
+
+def test_lanes_of_a_batch_equal_the_experiments_run_alone(monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    """More experiments of one group than a thread steps together (loop.LANES, 8 here): full
+    tiles, a partial one, per-lane gains, weights, initial errors, attack types and
+    activations, a lane that diverges mid-tile; every lane equals its experiment run alone,
+    bit for bit."""
+    from cartpend_ros.core import loop
+
+    monkeypatch.setattr(loop, 'LANES', 8)
     rng = np.random.default_rng(5)
     exps = []
-    for i in range(2 * LANES + 6):
+    for i in range(4 * 8 + 6):  # on 2 threads: five tiles of 7 and one of 3
         e = ctrl(SHORT, c1=float(rng.uniform(5, 20)), c2=float(rng.uniform(0.5, 2.0)),
                  eta=float(rng.uniform(0.5, 3.0)),
                  Phi=tuple(float(v) for v in rng.uniform(5, 40, 4)))
@@ -223,10 +246,10 @@ def test_lanes_of_a_batch_equal_the_experiments_run_alone() -> None:
                    type=('nn', 'bias', 'sine', 'nn')[i % 4], magnitude=0.3, frequency=3.0,
                    psi='logistic' if i % 5 == 0 else 'tanh')
         exps.append(e.replace(e0=tuple(float(v) for v in rng.uniform(-0.5, 0.5, 4))))
-    exps[LANES + 3] = ctrl(exps[LANES + 3], C=(1e6, 1e6, 1e6, 1e6))  # diverges
-    assert batch_groups(exps, 1.0) == [list(range(len(exps)))]  # one group, three tiles
+    exps[11] = ctrl(exps[11], C=(1e6, 1e6, 1e6, 1e6))  # diverges, in the second tile
+    assert batch_groups(exps, 1.0) == [list(range(len(exps)))]  # one group, several tiles
     batch = simulate_batch(exps, 1.0)
-    assert batch[LANES + 3].failed
+    assert batch[11].failed
     assert sum(r.failed for r in batch) == 1
     for exp, got in zip(exps, batch, strict=True):
         assert_same(got, simulate(exp, 1.0))

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from cartpend_ros.analysis.metrics import compute_metrics
-from cartpend_ros.core.loop import LANES, simulate, simulate_batch
+from cartpend_ros.core import loop
+from cartpend_ros.core.loop import simulate, simulate_batch
 from cartpend_ros.core.metric_rules import default_settle_time, first_settled_row
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.streaming import row_sum
@@ -151,11 +152,13 @@ def test_no_table_gives_the_same_sums(batch: list[Any]) -> None:
     assert np.array_equal(alone.sums, bare[3].sums)
 
 
-def test_many_lanes_one_group() -> None:
-    """Full and partial tiles of one group, per-lane W, gains and initial errors."""
+def test_many_lanes_one_group(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Full and partial tiles of one group (at most 8 lanes a tile here), per-lane W, gains
+    and initial errors."""
+    monkeypatch.setattr(loop, 'LANES', 8)
     rng = np.random.default_rng(3)
     exps = []
-    for _ in range(LANES + 5):
+    for _ in range(2 * 8 + 5):  # on 2 threads: tiles of 6, 6, 6 and 3
         e = ctrl(SHORT, c2=float(rng.uniform(0.5, 3.0)), eta=float(rng.uniform(0.5, 3.0)))
         e = attack(e, W=tuple(float(v) for v in rng.uniform(-2, 2, 4)))
         exps.append(e.replace(e0=tuple(float(v) for v in rng.uniform(-0.3, 0.3, 4))))

@@ -158,7 +158,7 @@ def attack_step(k: int, e: F64, tau_cmd: float, noise_k: float, ap: F64, kind: i
     attack_from_psi(k, tau_cmd, noise_k, ap, ast, psi, out)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def attack_observe(k: int, e: F64, ap: F64, ast: F64) -> None:
     """The worst case's model of the controller: advance I and S from e_k (4,) as
     :func:`~cartpend_ros.core.ismc.controller_lanes` does (the same order of operations),
@@ -183,7 +183,7 @@ def attack_observe(k: int, e: F64, ap: F64, ast: F64) -> None:
     ast[AS_Z] = ap[x + QX_LB] * S
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def attack_from_psi(k: int, tau_cmd: float, noise_k: float, ap: F64, ast: F64, psi: F64,
                     out: F64) -> None:
     """:func:`attack_step` given ``psi`` = Psi(e_k) of the attacker's activation (read only by

@@ -290,7 +290,7 @@ def _alarm(ds: F64, out: F64, i: int, stat: float, threshold: float, k: int) -> 
         ds[S_FIRST + i] = k
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def detector_update(y: F64, tau_cmd: float, sigma_hat: float, dp: F64, ds: F64,
                     out: F64) -> None:
     """Step k of the detector given sigma_hat_k (the estimator's Psi(e_k) W_hat_k): the

@@ -502,7 +502,7 @@ def _bound_estimates(CP: F64, CS: F64, R: F64, o_W: int, n: int) -> None:
             CS[S_DR, b] = dm
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def command_lane(b: int, T: float, CP: F64, CS: F64, OUT: F64) -> float:
     """tau_cmd of lane ``b`` after :func:`controller_lanes`: T + u_k (feed-forward) or u_k; with
     a known force limit F > 0, sat(.) to [-F, F], and the saturated command in error

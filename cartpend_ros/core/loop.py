@@ -5,7 +5,7 @@ functions the ROS 2 nodes call (:func:`~cartpend_ros.core.ismc.controller_lanes`
 nodes' ``controller_step``, :func:`~cartpend_ros.core.attacks.attack_step`,
 :func:`~cartpend_ros.core.model.rk4_lanes` behind ``rk4_step``,
 :func:`~cartpend_ros.core.signals.reference_input`). :func:`simulate_batch` groups experiments
-of the same shape and variant, and each thread (``prange``) steps ``LANES`` of them side by
+of the same shape and variant, and each thread (``prange``) steps a tile of them side by
 side: the controller and the integrator are written with the experiments on the last axis, so
 one pass over an equation serves them all in vector instructions. A lane's arithmetic does not
 depend on its neighbours, so each result is bit for bit the result of :func:`simulate`, which
@@ -32,7 +32,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 from numpy.typing import NDArray
 
 from cartpend_ros.core.attacks import (
@@ -148,7 +148,16 @@ class SimResult:
         return len(next(iter(self.columns.values()))) if self.columns else 0
 
 
-LANES = 32  # experiments a thread steps together (controller_lanes vectorizes across them)
+LANES = 256  # most experiments a thread steps together (a tile; profile_core.py --lanes)
+
+
+def tile_lanes(n_exp: int, threads: int, most: int | None = None) -> int:
+    """Lanes per tile for ``n_exp`` experiments of a group on ``threads`` threads: an even share
+    per thread, in as few tiles of at most ``most`` (default ``LANES``) as it takes."""
+    per = -(-max(n_exp, 1) // max(threads, 1))
+    tiles = -(-per // (LANES if most is None else most))  # tiles per thread
+    return max(1, -(-per // tiles))
+
 
 # Where the loop finds a recorded column: the time, a row of the plant state X or of the
 # reference state R, of the controller's outputs or state, or one of its per-lane arrays.
@@ -554,7 +563,8 @@ def simulate_batch(exps: Sequence[Experiment], duration: float | None = None, *,
                   st['ccent'], st['cwidth'], st['cs'], st['ap'], st['akind'], st['acent'],
                   st['awidth'], st['ast'], st['na'], st['nd'], st['same_psi'], lam, sel, out,
                   failed, stream, k_settle, st['wref'], st['eta'], acc, st['hp'], st['hs'],
-                  st['ns'], st['sp'], st['ss'], st['sn'], st['ddp'], st['dds'], LANES)
+                  st['ns'], st['sp'], st['ss'], st['sn'], st['ddp'], st['dds'],
+                  tile_lanes(len(members), get_num_threads()))
         for b, (i, prep) in enumerate(members):
             f = int(failed[b])
             cols = {name: out[b, :, j] for j, name in enumerate(names)}

@@ -96,7 +96,7 @@ def pack_disturbance(p: DisturbanceParams) -> F64:
     return np.array([float(DIST_CODES[p.type]), p.amplitude, p.frequency])
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def disturbance(dp: F64, t: float, e1: float, n_k: float) -> float:
     """w_d at t (s), given the cart tracking error ``e1`` (m) and the k-th noise draw ``n_k``."""
     kind = int(dp[0])

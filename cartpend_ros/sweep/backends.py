@@ -38,7 +38,7 @@ CHUNK_BYTES = 256 * 2**20
 """Budget for the run tables (``keep_tables``) or the noise draws of one chunk (n_samples x
 n_steps x n_columns x 8 B)."""
 
-MAX_CHUNK = 64
+MAX_CHUNK = 512
 """Most samples in one chunk (the progress bar and the load balance want several chunks)."""
 
 LOCAL_WORKERS = 2
