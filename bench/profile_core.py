@@ -232,6 +232,16 @@ BATCH_CASES: dict[str, dict[str, Any]] = {
 }
 
 
+def _sweep_samples(samples: int, duration: float) -> list[Any]:
+    """The experiments of a sweep of the paper experiment (per-lane W[1] and c2, seed 1)."""
+    from cartpend_ros.sweep import build_design, validate
+
+    return list(validate(build_design(ROOT / 'config' / 'paper.yaml',
+                                      ['fdi_attacker.attack.W[1]=uniform(-2.0, 2.0)',
+                                       'ismc_controller.c2=uniform(0.5, 3.0)'],
+                                      samples=samples, seed=1, duration=duration)))
+
+
 def batch_profile(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
     """The whole batch kernel, one thread, one feature at a time: ns per lane-step of each
     case on the same experiments (a sweep's: per-lane W and c2), best of ``repeats``; the
@@ -240,14 +250,10 @@ def batch_profile(quick: bool = False, repeats: int = 5) -> dict[str, Any]:
     import numba
 
     from cartpend_ros.core.loop import simulate_batch
-    from cartpend_ros.sweep import build_design, validate
 
     lanes = 32 if quick else 64  # one tile of as many lanes (loop.tile_lanes, 1 thread)
     duration = 2.0 if quick else 10.0
-    exps = validate(build_design(ROOT / 'config' / 'paper.yaml',
-                                 ['fdi_attacker.attack.W[1]=uniform(-2.0, 2.0)',
-                                  'ismc_controller.c2=uniform(0.5, 3.0)'],
-                                 samples=lanes, seed=1, duration=duration))
+    exps = _sweep_samples(lanes, duration)
     steps = exps[0].n_steps() * lanes
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
@@ -293,14 +299,10 @@ def lanes_profile(quick: bool = False, repeats: int = 3,
     import numba
 
     from cartpend_ros.core import loop
-    from cartpend_ros.sweep import build_design, validate
 
     n_exp = max(widths)
     duration = 1.0 if quick else 4.0
-    exps = validate(build_design(ROOT / 'config' / 'paper.yaml',
-                                 ['fdi_attacker.attack.W[1]=uniform(-2.0, 2.0)',
-                                  'ismc_controller.c2=uniform(0.5, 3.0)'],
-                                 samples=n_exp, seed=1, duration=duration))
+    exps = _sweep_samples(n_exp, duration)
     steps = exps[0].n_steps() * n_exp
     settle = [duration / 2] * n_exp
     threads, most = numba.get_num_threads(), loop.LANES
