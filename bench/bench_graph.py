@@ -8,6 +8,10 @@ Figures (medians of R repetitions):
 - bare floor: ``bench/bare_pipeline.py`` (3-hop JointState lockstep, raw subscriber), with
   ``EventsExecutor`` and ``SingleThreadedExecutor``, with the minimal 4 topics and with the real
   graph's 7 per-step topics;
+- the bare graph: ``bench/bare_graph.py``, the graph's own seats, topics, subscriptions, QoS
+  and executor with nothing computed, beside each lockstep case below (recorded, recorded
+  without the detector, unrecorded), and each case's ratio to it; and the floor of a leaner
+  design (``--lean``: the detector fed by ``/ismc/state`` alone, no ``/detector/alarm``);
 - the real graph in lockstep, with and without the recorder (steps/s from the plant's own
   ``done: N steps in X s`` line: the loop alone, without start-up), and recorded without the
   attack detector (``cartpend run --no-detector``): the fifth node's cost, side by side (the
@@ -37,6 +41,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from bare_graph import bare_graph  # noqa: E402
 
 from cartpend_ros.experiment import dump_experiment, load_experiment  # noqa: E402
 from cartpend_ros.graph import (  # noqa: E402
@@ -213,15 +219,28 @@ def main() -> int:
                 print(f'bare {ex:6s} {tp:7s}: {bare_res[f"{ex}_{tp}"]:8.0f} steps/s', flush=True)
         results['bare_steps_per_s'] = bare_res
         rec, nodet, norec, startups, rss = [], [], [], [], {}
+        floors: dict[str, list[float]] = {'recorded': [], 'recorded_lean': [],
+                                          'recorded_no_detector': [], 'unrecorded': []}
         for _ in range(repeat):
+            # each case beside its bare floor (bench/bare_graph.py: the same processes,
+            # topics and subscriptions, nothing computed), one after the other
             sps, start, peak = graph_lockstep(config, steps / 1000.0, True, tmp)
             rec.append(sps)
+            floors['recorded'].append(bare_graph(steps))
+            # the floor of a leaner design: the detector on /ismc/state alone, no alarm topic
+            floors['recorded_lean'].append(bare_graph(steps, lean=True))
             startups.append(start)
             rss = {k: max(v, rss.get(k, 0)) for k, v in peak.items()}
             sps3, _, _ = graph_lockstep(config, steps / 1000.0, True, tmp, detector=False)
             nodet.append(sps3)
+            floors['recorded_no_detector'].append(bare_graph(steps, detector=False))
             sps2, _, _ = graph_lockstep(config, steps / 1000.0, False, tmp)
             norec.append(sps2)
+            floors['unrecorded'].append(bare_graph(steps, detector=False, recorder=False))
+        results['bare_graph_steps_per_s'] = {k: statistics.median(v) for k, v in floors.items()}
+        print('bare graph (the same seats and topics, nothing computed): '
+              + ', '.join(f'{k} {v:.0f}' for k, v in results['bare_graph_steps_per_s'].items())
+              + ' steps/s', flush=True)
         results['graph_steps_per_s_recorded'] = statistics.median(rec)
         results['graph_steps_per_s_recorded_no_detector'] = statistics.median(nodet)
         results['detector_cost_ratio'] = (results['graph_steps_per_s_recorded']
@@ -234,6 +253,12 @@ def main() -> int:
               f'{results["graph_steps_per_s_recorded_no_detector"]:.0f} steps/s, unrecorded: '
               f'{results["graph_steps_per_s_unrecorded"]:.0f} steps/s, '
               f'start-up {results["graph_startup_s"]:.2f} s', flush=True)
+        bg = results['bare_graph_steps_per_s']
+        results['ratio_to_bare_graph'] = {
+            'recorded': results['graph_steps_per_s_recorded'] / bg['recorded'],
+            'recorded_no_detector': (results['graph_steps_per_s_recorded_no_detector']
+                                     / bg['recorded_no_detector']),
+            'unrecorded': results['graph_steps_per_s_unrecorded'] / bg['unrecorded']}
         results['ratio_recorded_to_bare_events_graph'] = (
             results['graph_steps_per_s_recorded'] / bare_res['events_graph'])
         results['ratio_recorded_to_bare_events_minimal'] = (

@@ -115,6 +115,16 @@ def render(res: dict[str, object]) -> str:
                 f'{fmt(graph["detector_cost_ratio"])}')
         row('lockstep graph without recorder (steps/s)',
             fmt(graph['graph_steps_per_s_unrecorded']), '', '')
+        bg, rb = graph.get('bare_graph_steps_per_s'), graph.get('ratio_to_bare_graph')
+        if isinstance(bg, dict) and isinstance(rb, dict):  # bench/bare_graph.py
+            row('bare graph: the same seats, topics, subscriptions and QoS, nothing computed '
+                '(steps/s): recorded; without the detector; unrecorded',
+                f'{fmt(bg["recorded"])}; {fmt(bg["recorded_no_detector"])}; '
+                f'{fmt(bg["unrecorded"])} (a leaner detector on /ismc/state alone, no '
+                f'/detector/alarm: {fmt(bg["recorded_lean"])})',
+                'the graph (the rows above), side by side',
+                f'{fmt(rb["recorded"])}; {fmt(rb["recorded_no_detector"])}; '
+                f'{fmt(rb["unrecorded"])}')
         row('time from starting the graph to its first step', f'{fmt(graph["graph_startup_s"])} s',
             '', '')
         rt = graph['realtime']

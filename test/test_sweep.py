@@ -209,6 +209,28 @@ def test_results_equal_simulate_and_compute_metrics() -> None:
     assert [r.failed for r in results] == [False, True, False, True]  # C[3] = 1e6 diverges
 
 
+def test_in_process_chunks_hold_a_kernel_tile_per_thread(monkeypatch: Any) -> None:
+    # one chunk at a time in-process: it gets at least threads x loop.LANES samples (a full
+    # tile per thread), fewer only when there are fewer samples; a cluster's chunks keep 4 per
+    # worker for the balance
+    import numba
+
+    from cartpend_ros.core import loop
+    from cartpend_ros.sweep import chunk_size
+
+    monkeypatch.setattr(loop, 'LANES', 2)
+    threads = int(numba.get_num_threads())
+    d = build_design(PAPER, [f'{W1}=uniform(-1, 1)'], samples=4 * threads + 1, seed=3,
+                     duration=0.01)
+    items = list(enumerate(validate(d)))
+    _, facts = run_samples(items, progress=False)
+    assert facts['chunk_size'] == 2 * threads and facts['chunks'] == 3
+    exps = [e for _, e in items]
+    assert chunk_size(exps, workers=2) == math.ceil(len(exps) / 8)
+    assert chunk_size(exps, workers=2, least=5) == 5
+    assert chunk_size(exps[:3], least=512) == 3  # never more than there are samples
+
+
 class _Terminal(io.StringIO):
     def isatty(self) -> bool:
         return True

@@ -251,8 +251,10 @@ def _plot_hist(design: SweepDesign, results: Sequence[SweepResult], metrics: lis
         m = metrics[k]
         v = metric_values(results, m)
         finite = v[np.isfinite(v)]
-        ax.hist(finite, bins=min(50, max(5, int(np.sqrt(finite.size)))), color='tab:blue',
-                alpha=0.8)
+        # the bars as one filled outline (np.histogram's counts, what ax.hist draws as one
+        # patch per bin at several times the cost)
+        counts, edges = np.histogram(finite, bins=min(50, max(5, int(np.sqrt(finite.size)))))
+        ax.stairs(counts, edges, fill=True, color='tab:blue', alpha=0.8)
         ax.set_xlabel(escape_mathtext(metric_label(m)), fontsize='small')
         ax.set_ylabel('samples')
         if finite.size < v.size:

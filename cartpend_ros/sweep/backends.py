@@ -159,10 +159,12 @@ def _from_tables(rows: list[SampleResult], exps: list[Experiment], with_lambda: 
 
 
 def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: bool = False,
-               budget: int = CHUNK_BYTES, multiple: int = 1, detection: bool = False) -> int:
+               budget: int = CHUNK_BYTES, multiple: int = 1, detection: bool = False,
+               least: int = 1) -> int:
     """Samples per chunk: run tables under ``budget`` bytes, at least 4 chunks per worker
-    when there are enough samples, rounded up to a ``multiple`` (of the threads that share a
-    chunk) when memory allows."""
+    when there are enough samples but no fewer than ``least`` samples per chunk (the in-process
+    run asks for a full kernel tile per thread), rounded up to a ``multiple`` (of the threads
+    that share a chunk) when memory allows."""
     if not exps:
         return 1
     from cartpend_ros.core.columns import table_columns
@@ -177,10 +179,10 @@ def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: boo
 
     per = max(e.n_steps() * width(e) * 8 for e in exps[:64])
     by_memory = max(1, budget // max(per, 1))
-    balance = max(1, math.ceil(len(exps) / (4 * max(workers, 1))))
-    size = max(1, min(by_memory, balance, MAX_CHUNK))
+    balance = max(1, math.ceil(len(exps) / (4 * max(workers, 1))), least)
+    size = max(1, min(by_memory, balance, MAX_CHUNK, len(exps)))
     rounded = -(-size // multiple) * multiple
-    return int(rounded if rounded <= min(by_memory, MAX_CHUNK) else size)
+    return int(rounded if rounded <= min(by_memory, MAX_CHUNK, len(exps)) else size)
 
 
 def _bar_text(done: int, total: int, elapsed: float, sim_s: float = math.nan) -> str:
@@ -233,13 +235,19 @@ def run_samples(items: Sequence[tuple[int, Experiment]], *, scheduler: Any = Non
     if scheduler is not None:
         client = connect(scheduler)
         workers = max(1, len(client.scheduler_info().get('workers', {})))
-    threads = 1
+    threads, least = 1, 1
     if client is None and local == 'inprocess':
         import numba
 
+        from cartpend_ros.core import loop
+
+        # one chunk at a time on every thread: a chunk as wide as a kernel tile per thread
+        # (loop.LANES) runs at the kernel's own speed; narrower ones pay its fixed cost per
+        # step on fewer lanes (docs/bench_core.md)
         threads = int(numba.get_num_threads())
+        least = threads * loop.LANES
     size = size or chunk_size(exps, workers=workers, keep_tables=keep_tables, multiple=threads,
-                              detection=detection)
+                              detection=detection, least=least)
     chunks = list(_chunks(items, size))
     sim_s = sum(e.n_steps() * float(e.dt) for e in exps)
     bar = Progress(len(items), functools.partial(_bar_text, sim_s=sim_s), enabled=progress,

@@ -17,6 +17,7 @@ the parameter.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -57,32 +58,32 @@ class Design:
     _drawn: dict[int, tuple[float, ...]] = field(default_factory=dict, compare=False,
                                                  repr=False)
 
-    @property
+    @functools.cached_property
     def grid_axes(self) -> tuple[Axis, ...]:
         """The list and range axes, in ``--vary`` order."""
         return tuple(a for a in self.axes if not a.is_random)
 
-    @property
+    @functools.cached_property
     def random_axes(self) -> tuple[Axis, ...]:
         """The distributions, in ``--vary`` order."""
         return tuple(a for a in self.axes if a.is_random)
 
-    @property
+    @functools.cached_property
     def grid_shape(self) -> tuple[int, ...]:
         """Number of values of each grid axis."""
         return tuple(a.size for a in self.grid_axes)
 
-    @property
+    @functools.cached_property
     def n_grid(self) -> int:
         """Number of grid cells (1 without grid axes)."""
         return math.prod(self.grid_shape)
 
-    @property
+    @functools.cached_property
     def n_random(self) -> int:
         """Number of random points (1 without distributions)."""
         return self.samples if self.random_axes and self.samples else 1
 
-    @property
+    @functools.cached_property
     def size(self) -> int:
         """Number of samples."""
         return self.n_grid * self.n_random
