@@ -65,7 +65,7 @@ def role_main(role: str, steps: int, seats: set[str], lean: bool = False) -> int
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
-    from std_msgs.msg import Int64MultiArray
+    from std_msgs.msg import Int64MultiArray, String
 
     from cartpend_ros.core import topology
     from cartpend_ros.nodes.common import _qos_of, message_class
@@ -81,6 +81,7 @@ def role_main(role: str, steps: int, seats: set[str], lean: bool = False) -> int
     pubs: dict[str, Any] = {}
     enc: dict[str, Any] = {}
     need: list[tuple[Any, int]] = []
+    subs: list[Any] = []  # every subscription waits for its one publisher
     for t in topics:
         if t.publishers[0] != role:
             continue
@@ -138,8 +139,9 @@ def role_main(role: str, steps: int, seats: set[str], lean: bool = False) -> int
                 state['held'] = False
                 publish_step()
 
-        node.create_subscription(message_class(topology.EFFORT.type), topology.EFFORT.name,
-                                 on_effort, _qos_of(topology.EFFORT), raw=True)
+        subs.append(node.create_subscription(message_class(topology.EFFORT.type),
+                                             topology.EFFORT.name, on_effort,
+                                             _qos_of(topology.EFFORT), raw=True))
         if 'recorder' in seats:
             node.create_subscription(Int64MultiArray, topology.PROGRESS.name, on_progress,
                                      progress_q)
@@ -156,9 +158,9 @@ def role_main(role: str, steps: int, seats: set[str], lean: bool = False) -> int
             else:
                 state['done'] = True
 
-        node.create_subscription(message_class(topology.JOINT_STATES.type),
-                                 topology.JOINT_STATES.name, on_state,
-                                 _qos_of(topology.JOINT_STATES), raw=True)
+        subs.append(node.create_subscription(message_class(topology.JOINT_STATES.type),
+                                             topology.JOINT_STATES.name, on_state,
+                                             _qos_of(topology.JOINT_STATES), raw=True))
     elif role == 'fdi_attacker':
         def on_cmd(data: bytes) -> None:
             k = state['k']
@@ -170,12 +172,14 @@ def role_main(role: str, steps: int, seats: set[str], lean: bool = False) -> int
 
         for t in mine:
             cb = on_cmd if t.name == topology.EFFORT_CMD.name else _ignore
-            node.create_subscription(message_class(t.type), t.name, cb, _qos_of(t), raw=True)
+            subs.append(node.create_subscription(message_class(t.type), t.name, cb, _qos_of(t),
+                                                 raw=True))
     else:  # attack_detector, recorder: drained by a timer from a node that is not spun
         sink = Node(f'bare_{role}_sink')
-        handles = [(sink.create_subscription(message_class(t.type), t.name, _ignore,
-                                             _qos_of(t), raw=True).handle,
-                    message_class(t.type), t) for t in mine]
+        subs += [sink.create_subscription(message_class(t.type), t.name, _ignore, _qos_of(t),
+                                          raw=True) for t in mine]
+        handles = [(sub.handle, message_class(t.type), t) for sub, t in zip(subs, mine,
+                                                                           strict=True)]
         counts = {t.name: 0 for t in mine}
         per_step = [t.name for t in mine if t.kind == 'step']
         progress = None
@@ -204,15 +208,32 @@ def role_main(role: str, steps: int, seats: set[str], lean: bool = False) -> int
 
         period = DETECTOR_DRAIN_S if role == 'attack_detector' else RECORDER_DRAIN_S
         node.create_timer(period, drain)
-    # readiness: every publisher sees its subscribers
-    deadline = time.monotonic() + 60
-    while any(p.get_subscription_count() < c for p, c in need):
+    # readiness, as the graph's handshake: a seat whose publishers see their subscribers and
+    # whose subscriptions see their publishers says so on a latched topic; the plant starts
+    # once every other seat has (a message sent before its reader matched would be lost)
+    ready_pub = node.create_publisher(String, '/bare/ready', _qos_of(topology.READY))
+    heard: set[str] = set()
+
+    def on_ready(msg: Any) -> None:
+        heard.add(msg.data)
+
+    node.create_subscription(String, '/bare/ready', on_ready, _qos_of(topology.READY))
+    deadline = time.monotonic() + 120
+    while (any(p.get_subscription_count() < c for p, c in need)
+           or any(sub.get_publisher_count() < 1 for sub in subs)):
         ex.spin_once(timeout_sec=0.01)
         if time.monotonic() > deadline:
             print(f'error: {role}: peers never matched', file=sys.stderr)
             return 1
+    announce = String()
+    announce.data = role
+    ready_pub.publish(announce)
     if role == 'plant':
-        time.sleep(1.0)  # let the other seats finish matching their own endpoints
+        while not seats <= heard | {'plant'}:
+            ex.spin_once(timeout_sec=0.01)
+            if time.monotonic() > deadline:
+                print(f'error: not ready: {sorted(seats - heard - {"plant"})}', file=sys.stderr)
+                return 1
         state['t0'] = time.perf_counter()
         publish_step()
     deadline = time.monotonic() + 600
@@ -254,18 +275,22 @@ def bare_graph(steps: int, *, detector: bool = True, recorder: bool = True, lean
     env = graph_environment(lease.domain_id)
     me = str(Path(__file__).resolve())
     arg = ','.join(seats) + (',lean' if lean else '')
+    others: list[subprocess.Popen[bytes]] = []
     try:
         others = [subprocess.Popen([sys.executable, me, '--role', s, str(steps), arg], env=env,
                                    stdout=subprocess.DEVNULL) for s in seats[1:]]
+        # a stalled floor ends in a TimeoutExpired, not a hung benchmark
         out = subprocess.run([sys.executable, me, '--role', 'plant', str(steps), arg], env=env,
-                             capture_output=True, text=True, timeout=600, check=False)
+                             capture_output=True, text=True, timeout=120 + steps / 50,
+                             check=False)
+    finally:
+        deadline = time.monotonic() + 30  # the seats' linger; then none of them is left behind
         for p in others:
             try:
-                p.wait(60)
-            except subprocess.TimeoutExpired:  # the plant has measured; don't hang on a seat
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-    finally:
         lease.close()
     if out.returncode != 0:
         raise RuntimeError(f'bare graph failed: {out.stderr.strip()}')

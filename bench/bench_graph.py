@@ -78,6 +78,15 @@ def bare(executor: str, topics: str, steps: int) -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
+def _floor(steps: int, **kw: bool) -> float:
+    """One bare-graph run (bench/bare_graph.py), NaN (with a line on stderr) if it failed."""
+    try:
+        return bare_graph(steps, **kw)
+    except (RuntimeError, subprocess.TimeoutExpired, ValueError) as exc:
+        print(f'warning: bare graph {kw or ""} not measured: {exc}', file=sys.stderr)
+        return float('nan')
+
+
 class RssSampler:
     """Samples VmRSS of given PIDs every 0.5 s in a thread; keeps the maximum per name."""
 
@@ -226,18 +235,21 @@ def main() -> int:
             # topics and subscriptions, nothing computed), one after the other
             sps, start, peak = graph_lockstep(config, steps / 1000.0, True, tmp)
             rec.append(sps)
-            floors['recorded'].append(bare_graph(steps))
+            floors['recorded'].append(_floor(steps))
             # the floor of a leaner design: the detector on /ismc/state alone, no alarm topic
-            floors['recorded_lean'].append(bare_graph(steps, lean=True))
+            floors['recorded_lean'].append(_floor(steps, lean=True))
             startups.append(start)
             rss = {k: max(v, rss.get(k, 0)) for k, v in peak.items()}
             sps3, _, _ = graph_lockstep(config, steps / 1000.0, True, tmp, detector=False)
             nodet.append(sps3)
-            floors['recorded_no_detector'].append(bare_graph(steps, detector=False))
+            floors['recorded_no_detector'].append(_floor(steps, detector=False))
             sps2, _, _ = graph_lockstep(config, steps / 1000.0, False, tmp)
             norec.append(sps2)
-            floors['unrecorded'].append(bare_graph(steps, detector=False, recorder=False))
-        results['bare_graph_steps_per_s'] = {k: statistics.median(v) for k, v in floors.items()}
+            floors['unrecorded'].append(_floor(steps, detector=False, recorder=False))
+        # a floor that could not be measured is null (never made up), not a failed benchmark
+        results['bare_graph_steps_per_s'] = {
+            k: statistics.median(f) if (f := [x for x in v if x == x]) else None
+            for k, v in floors.items()}
         print('bare graph (the same seats and topics, nothing computed): '
               + ', '.join(f'{k} {v:.0f}' for k, v in results['bare_graph_steps_per_s'].items())
               + ' steps/s', flush=True)
@@ -255,10 +267,10 @@ def main() -> int:
               f'start-up {results["graph_startup_s"]:.2f} s', flush=True)
         bg = results['bare_graph_steps_per_s']
         results['ratio_to_bare_graph'] = {
-            'recorded': results['graph_steps_per_s_recorded'] / bg['recorded'],
-            'recorded_no_detector': (results['graph_steps_per_s_recorded_no_detector']
-                                     / bg['recorded_no_detector']),
-            'unrecorded': results['graph_steps_per_s_unrecorded'] / bg['unrecorded']}
+            k: (results[g] / bg[k] if bg[k] else None) for k, g in (
+                ('recorded', 'graph_steps_per_s_recorded'),
+                ('recorded_no_detector', 'graph_steps_per_s_recorded_no_detector'),
+                ('unrecorded', 'graph_steps_per_s_unrecorded'))}
         results['ratio_recorded_to_bare_events_graph'] = (
             results['graph_steps_per_s_recorded'] / bare_res['events_graph'])
         results['ratio_recorded_to_bare_events_minimal'] = (
