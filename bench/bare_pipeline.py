@@ -20,9 +20,10 @@ import time
 
 import rclpy
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL)
 
@@ -61,6 +62,10 @@ def main() -> int:
         ex = SingleThreadedExecutor()
     ex.add_node(node)
     need: list[tuple[object, int]] = []
+    subs: list[object] = []  # every subscription waits for its one publisher
+
+    def sub(*args: object, **kwargs: object) -> None:
+        subs.append(node.create_subscription(*args, **kwargs))  # type: ignore[arg-type]
     state = {'k': 0, 't0': 0.0, 'done': False}
     n_sub = 1  # the sink
 
@@ -87,7 +92,7 @@ def main() -> int:
                 return
             publish()
 
-        node.create_subscription(JointState, '/bare/effort', on_effort, QOS)
+        sub(JointState, '/bare/effort', on_effort, QOS)
         need += [(pub, 1 + int(graph) + n_sub), (clk, n_sub)]
     elif role == 'hop1':
         cmd = node.create_publisher(JointState, '/bare/effort_cmd', QOS)
@@ -108,7 +113,7 @@ def main() -> int:
             if k == steps - 1:
                 state['done'] = True
 
-        node.create_subscription(JointState, '/bare/joint_states', on_state, QOS)
+        sub(JointState, '/bare/joint_states', on_state, QOS)
         need += [(cmd, 1 + n_sub)]
         if graph:
             need += [(ref, 1 + n_sub), (st, n_sub)]
@@ -117,8 +122,8 @@ def main() -> int:
         sig = node.create_publisher(JointState, '/bare/attack_signal', QOS) if graph else None
         em, gm = js(['cart_slider']), js(['sigma', 'active'])
         if graph:
-            node.create_subscription(JointState, '/bare/joint_states', lambda m: None, QOS)
-            node.create_subscription(JointState, '/bare/reference', lambda m: None, QOS)
+            sub(JointState, '/bare/joint_states', lambda m: None, QOS)
+            sub(JointState, '/bare/reference', lambda m: None, QOS)
 
         def on_cmd(m: JointState) -> None:
             k = k_of(m)
@@ -130,7 +135,7 @@ def main() -> int:
             if k == steps - 1:
                 state['done'] = True
 
-        node.create_subscription(JointState, '/bare/effort_cmd', on_cmd, QOS)
+        sub(JointState, '/bare/effort_cmd', on_cmd, QOS)
         need += [(eff, 1 + n_sub)]
         if graph:
             need += [(sig, n_sub)]
@@ -148,18 +153,33 @@ def main() -> int:
             return cb
 
         for n in names:
-            node.create_subscription(JointState, f'/bare/{n}', counter(n), QOS, raw=True)
-        node.create_subscription(Clock, '/bare/clock', counter('clock'), QOS, raw=True)
+            sub(JointState, f'/bare/{n}', counter(n), QOS, raw=True)
+        sub(Clock, '/bare/clock', counter('clock'), QOS, raw=True)
 
     # readiness: every publisher sees its subscribers
-    deadline = time.monotonic() + 60
-    while any(p.get_subscription_count() < c for p, c in need):  # type: ignore[attr-defined]
+    # readiness: a role whose publishers see their subscribers and whose subscriptions see
+    # their publishers says so on a latched topic; the master starts once every other role
+    # has (a message sent before its reader matched would be lost and stall the loop)
+    latched = QoSProfile(depth=16, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    ready_pub = node.create_publisher(String, '/bare/ready', latched)
+    heard: set[str] = set()
+    node.create_subscription(String, '/bare/ready', lambda m: heard.add(m.data), latched)
+    deadline = time.monotonic() + 120
+    while (any(p.get_subscription_count() < c for p, c in need)  # type: ignore[attr-defined]
+           or any(s.get_publisher_count() < 1 for s in subs)):  # type: ignore[attr-defined]
         ex.spin_once(timeout_sec=0.01)
         if time.monotonic() > deadline:
             print('error: peers never matched', file=sys.stderr)
             return 1
+    ready_pub.publish(String(data=role))
     if role == 'master':
-        time.sleep(1.0)  # let the other hops finish matching their own endpoints
+        while not {'hop1', 'hop2', 'sink'} <= heard:
+            ex.spin_once(timeout_sec=0.01)
+            if time.monotonic() > deadline:
+                print(f'error: not ready: {sorted({"hop1", "hop2", "sink"} - heard)}',
+                      file=sys.stderr)
+                return 1
         state['t0'] = time.perf_counter()
         publish()
     deadline = time.monotonic() + 600
