@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -229,6 +230,33 @@ def test_in_process_chunks_hold_a_kernel_tile_per_thread(monkeypatch: Any) -> No
     assert chunk_size(exps, workers=2) == math.ceil(len(exps) / 8)
     assert chunk_size(exps, workers=2, least=5) == 5
     assert chunk_size(exps[:3], least=512) == 3  # never more than there are samples
+
+
+@pytest.mark.parametrize('sets', [
+    {},
+    {'fdi_attacker.attack.type': 'noise'},
+    {'plant.disturbance.type': 'noise'},
+    {'plant.sensor_noise': [0.0, 1.0e-3, 0.0, 0.0]},
+    {'fdi_attacker.sensor_attack.type': 'noise',
+     'fdi_attacker.sensor_attack.channels': [1.0, 0.0, 0.0, 0.0]},
+    {'fdi_attacker.attack.type': 'noise', 'plant.disturbance.type': 'noise',
+     'plant.sensor_noise': [1.0e-3, 1.0e-3, 0.0, 0.0], 'fdi_attacker.sensor_attack.type': 'noise',
+     'fdi_attacker.sensor_attack.channels': [1.0, 0.0, 0.0, 0.0]},
+])
+def test_draws_per_step_are_the_draws_the_loop_holds(sets: dict[str, object]) -> None:
+    # the chunk's memory budget counts exactly the per-step arrays simulate_batch builds
+    from cartpend_ros.core.loop import _Prepared
+    from cartpend_ros.sweep import chunk_size
+    from cartpend_ros.sweep.backends import CHUNK_BYTES, draws_per_step
+
+    exp = load_experiment(PAPER, overrides={**sets, 'duration': 0.5})
+    prep = _Prepared(exp, exp.n_steps(), False)
+    held = sum(getattr(prep, a).size for a in ('na', 'nd', 'ns', 'sn'))
+    assert held == draws_per_step(exp) * exp.n_steps()
+    if held:  # the budget binds once a chunk's draws would exceed it
+        long = dataclasses.replace(exp, duration=600.0)
+        per = long.n_steps() * draws_per_step(long) * 8
+        assert chunk_size([long] * 4000, least=512) == min(512, CHUNK_BYTES // per)
 
 
 class _Terminal(io.StringIO):

@@ -35,8 +35,9 @@ if TYPE_CHECKING:
     from cartpend_ros.core.params import Experiment
 
 CHUNK_BYTES = 256 * 2**20
-"""Budget for the run tables (``keep_tables``) or the noise draws of one chunk (n_samples x
-n_steps x n_columns x 8 B)."""
+"""Budget for what the samples of one chunk hold per step: their noise draws
+(:func:`draws_per_step`) and their run tables (``keep_tables``, or the detector's columns):
+n_samples x n_steps x (draws + columns) x 8 B."""
 
 MAX_CHUNK = 512
 """Most samples in one chunk (the progress bar and the load balance want several chunks)."""
@@ -158,6 +159,20 @@ def _from_tables(rows: list[SampleResult], exps: list[Experiment], with_lambda: 
             r.metrics = MetricRow(compute_metrics(cols, exps[j]))
 
 
+def draws_per_step(exp: Experiment) -> int:
+    """The random draws per step :func:`simulate_batch` holds for ``exp`` through a whole run:
+    the attack's noise stream (1), the noise disturbance's (1), the sensors' when a channel is
+    noisy (4) and the sensor attack's noise (4); 0 for the paper's experiment."""
+    from cartpend_ros.core.attacks import A_NOISE, ATTACK_CODES
+    from cartpend_ros.core.signals import DIST_CODES, DIST_NOISE
+
+    plant = exp.plant
+    return (int(ATTACK_CODES[exp.fdi_attacker.attack.type] == A_NOISE)
+            + int(DIST_CODES[plant.disturbance.type] == DIST_NOISE)
+            + 4 * int(any(v > 0.0 for v in plant.sensor_noise))
+            + 4 * int(exp.fdi_attacker.sensor_attack.type == 'noise'))
+
+
 def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: bool = False,
                budget: int = CHUNK_BYTES, multiple: int = 1, detection: bool = False,
                least: int = 1) -> int:
@@ -170,12 +185,14 @@ def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: boo
     from cartpend_ros.core.columns import table_columns
     from cartpend_ros.sweep.detection import DETECTION_RECORD
 
-    # without tables a sample holds at most its noise draws (attack, disturbance) per step,
-    # and with detection the detector's columns and the attack window
+    # a sample holds its noise draws per step (none in the paper's experiment), and its
+    # table: every column with keep_tables, the detector's and the attack window's with
+    # detection, none otherwise
     def width(e: Experiment) -> int:
+        draws = draws_per_step(e)
         if keep_tables:
-            return len(table_columns(_n_weights(e)))
-        return 2 + (len(DETECTION_RECORD) if detection else 0)
+            return draws + len(table_columns(_n_weights(e)))
+        return draws + (len(DETECTION_RECORD) if detection else 0)
 
     per = max(e.n_steps() * width(e) * 8 for e in exps[:64])
     by_memory = max(1, budget // max(per, 1))
