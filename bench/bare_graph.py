@@ -32,6 +32,8 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from _bare import handshake  # noqa: E402
+
 LAG_MAX = 1000  # steps the plant runs ahead of the recorder (plant.RECORDER_LAG_MAX)
 STATUS_EVERY = 1000  # lockstep /plant/status period (plant.PROGRESS_EVERY)
 DETECTOR_DRAIN_S = 0.005  # detector.DRAIN_PERIOD_S
@@ -65,7 +67,7 @@ def role_main(role: str, steps: int, seats: set[str], lean: bool = False) -> int
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
-    from std_msgs.msg import Int64MultiArray, String
+    from std_msgs.msg import Int64MultiArray
 
     from cartpend_ros.core import topology
     from cartpend_ros.nodes.common import _qos_of, message_class
@@ -208,32 +210,13 @@ def role_main(role: str, steps: int, seats: set[str], lean: bool = False) -> int
 
         period = DETECTOR_DRAIN_S if role == 'attack_detector' else RECORDER_DRAIN_S
         node.create_timer(period, drain)
-    # readiness, as the graph's handshake: a seat whose publishers see their subscribers and
-    # whose subscriptions see their publishers says so on a latched topic; the plant starts
-    # once every other seat has (a message sent before its reader matched would be lost)
-    ready_pub = node.create_publisher(String, '/bare/ready', _qos_of(topology.READY))
-    heard: set[str] = set()
-
-    def on_ready(msg: Any) -> None:
-        heard.add(msg.data)
-
-    node.create_subscription(String, '/bare/ready', on_ready, _qos_of(topology.READY))
-    deadline = time.monotonic() + 120
-    while (any(p.get_subscription_count() < c for p, c in need)
-           or any(sub.get_publisher_count() < 1 for sub in subs)):
-        ex.spin_once(timeout_sec=0.01)
-        if time.monotonic() > deadline:
-            print(f'error: {role}: peers never matched', file=sys.stderr)
-            return 1
-    announce = String()
-    announce.data = role
-    ready_pub.publish(announce)
+    # readiness, as the graph's own handshake (_bare.handshake): the plant starts once every
+    # other seat's endpoints have matched both ways
+    error = handshake(node, ex, role, need, subs, seats - {'plant'} if role == 'plant' else set())
+    if error:
+        print(error, file=sys.stderr)
+        return 1
     if role == 'plant':
-        while not seats <= heard | {'plant'}:
-            ex.spin_once(timeout_sec=0.01)
-            if time.monotonic() > deadline:
-                print(f'error: not ready: {sorted(seats - heard - {"plant"})}', file=sys.stderr)
-                return 1
         state['t0'] = time.perf_counter()
         publish_step()
     deadline = time.monotonic() + 600

@@ -19,11 +19,11 @@ import sys
 import time
 
 import rclpy
+from _bare import handshake
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL)
 
@@ -156,30 +156,12 @@ def main() -> int:
             sub(JointState, f'/bare/{n}', counter(n), QOS, raw=True)
         sub(Clock, '/bare/clock', counter('clock'), QOS, raw=True)
 
-    # readiness: every publisher sees its subscribers
-    # readiness: a role whose publishers see their subscribers and whose subscriptions see
-    # their publishers says so on a latched topic; the master starts once every other role
-    # has (a message sent before its reader matched would be lost and stall the loop)
-    latched = QoSProfile(depth=16, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    ready_pub = node.create_publisher(String, '/bare/ready', latched)
-    heard: set[str] = set()
-    node.create_subscription(String, '/bare/ready', lambda m: heard.add(m.data), latched)
-    deadline = time.monotonic() + 120
-    while (any(p.get_subscription_count() < c for p, c in need)  # type: ignore[attr-defined]
-           or any(s.get_publisher_count() < 1 for s in subs)):  # type: ignore[attr-defined]
-        ex.spin_once(timeout_sec=0.01)
-        if time.monotonic() > deadline:
-            print('error: peers never matched', file=sys.stderr)
-            return 1
-    ready_pub.publish(String(data=role))
+    peers = {'hop1', 'hop2', 'sink'} if role == 'master' else set()
+    error = handshake(node, ex, role, need, subs, peers)
+    if error:
+        print(error, file=sys.stderr)
+        return 1
     if role == 'master':
-        while not {'hop1', 'hop2', 'sink'} <= heard:
-            ex.spin_once(timeout_sec=0.01)
-            if time.monotonic() > deadline:
-                print(f'error: not ready: {sorted({"hop1", "hop2", "sink"} - heard)}',
-                      file=sys.stderr)
-                return 1
         state['t0'] = time.perf_counter()
         publish()
     deadline = time.monotonic() + 600

@@ -161,16 +161,16 @@ def _from_tables(rows: list[SampleResult], exps: list[Experiment], with_lambda: 
 
 def draws_per_step(exp: Experiment) -> int:
     """The random draws per step :func:`simulate_batch` holds for ``exp`` through a whole run:
-    the attack's noise stream (1), the noise disturbance's (1), the sensors' when a channel is
-    noisy (4) and the sensor attack's noise (4); 0 for the paper's experiment."""
-    from cartpend_ros.core.attacks import A_NOISE, ATTACK_CODES
-    from cartpend_ros.core.signals import DIST_CODES, DIST_NOISE
+    what the loop's own draw functions give for one step (the attack's noise stream, the noise
+    disturbance's, the noisy sensors', the sensor attack's noise); 0 for the paper's
+    experiment."""
+    from cartpend_ros.core.attacks import attack_noise
+    from cartpend_ros.core.hardware import sensor_noise
+    from cartpend_ros.core.sensor_attacks import pack_sensor_attack
+    from cartpend_ros.core.signals import disturbance_noise
 
-    plant = exp.plant
-    return (int(ATTACK_CODES[exp.fdi_attacker.attack.type] == A_NOISE)
-            + int(DIST_CODES[plant.disturbance.type] == DIST_NOISE)
-            + 4 * int(any(v > 0.0 for v in plant.sensor_noise))
-            + 4 * int(exp.fdi_attacker.sensor_attack.type == 'noise'))
+    return int(attack_noise(exp, 1).size + disturbance_noise(exp, 1).size
+               + sensor_noise(exp, 1).size + pack_sensor_attack(exp, 1).noise.size)
 
 
 def chunk_size(exps: Sequence[Experiment], *, workers: int = 1, keep_tables: bool = False,
