@@ -22,7 +22,9 @@ Figures (medians of R repetitions):
 - peak RSS of each node (VmHWM at exit is not available after the fact, so the maximum VmRSS
   sampled while it ran).
 
-Writes bench/results_graph.json. Exits non-zero if a figure cannot be measured.
+Writes bench/results_graph.json. Exits non-zero if a figure cannot be measured; a failed
+realtime run is written as such (``realtime.failed``: why) beside the lockstep figures, and
+the exit code is 1.
 """
 
 from __future__ import annotations
@@ -275,11 +277,15 @@ def main() -> int:
             results['graph_steps_per_s_recorded'] / bare_res['events_graph'])
         results['ratio_recorded_to_bare_events_minimal'] = (
             results['graph_steps_per_s_recorded'] / bare_res['events_minimal'])
-        results['realtime'] = realtime(config, rt_s, tmp)
+        # a failed realtime run is a result too: the lockstep figures above are still written
+        try:
+            results['realtime'] = realtime(config, rt_s, tmp)
+        except RuntimeError as exc:
+            results['realtime'] = {'steps': rt_s * 1000.0, 'failed': str(exc)}
         print(f'realtime {rt_s:.0f} s: {results["realtime"]}', flush=True)
     Path(args.out).write_text(json.dumps(results, indent=2) + '\n')
     print(f'wrote {args.out}')
-    return 0
+    return 1 if 'failed' in results['realtime'] else 0
 
 
 if __name__ == '__main__':

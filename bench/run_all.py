@@ -128,10 +128,15 @@ def render(res: dict[str, object]) -> str:
         row('time from starting the graph to its first step', f'{fmt(graph["graph_startup_s"])} s',
             '', '')
         rt = graph['realtime']
-        row(f'realtime mode at 1 kHz, {fmt(rt["steps"] / 1000.0)} s',
-            f'{100 * rt["on_time_share"]:.2f} % on time; latency p50 {fmt(rt["latency_p50_ms"])} '
-            f'ms, p99 {fmt(rt["latency_p99_ms"])} ms, max {fmt(rt["latency_max_ms"])} ms; '
-            f'{fmt(rt["late"])} late, {fmt(rt["missing"])} missing', '', '')
+        if 'failed' in rt:
+            row(f'realtime mode at 1 kHz, {fmt(rt["steps"] / 1000.0)} s',
+                f'**failed**: {rt["failed"]}', '', '')
+        else:
+            row(f'realtime mode at 1 kHz, {fmt(rt["steps"] / 1000.0)} s',
+                f'{100 * rt["on_time_share"]:.2f} % on time; latency p50 '
+                f'{fmt(rt["latency_p50_ms"])} ms, p99 {fmt(rt["latency_p99_ms"])} ms, max '
+                f'{fmt(rt["latency_max_ms"])} ms; {fmt(rt["late"])} late, '
+                f'{fmt(rt["missing"])} missing', '', '')
         rss = graph.get('graph_peak_rss_bytes', {})
         if rss:
             row('peak RSS per node (lockstep)', ', '.join(
@@ -213,12 +218,17 @@ def main() -> int:
             continue
         print(f'== bench {name}', flush=True)
         t0 = time.monotonic()
+        started = time.time()
         proc = subprocess.run([sys.executable, str(BENCH / cmd[0]), *cmd[1:],
                                '--out', str(BENCH / out)], cwd=REPO, check=False)
         print(f'   {name}: exit {proc.returncode} in {time.monotonic() - t0:.0f} s', flush=True)
         if proc.returncode != 0:
             failed.append(name)
-            continue
+            # what it measured before the failure, if it wrote it (bench_graph.py: a failed
+            # realtime run beside its lockstep figures)
+            written = (BENCH / out).exists() and (BENCH / out).stat().st_mtime >= started
+            if not written:
+                continue
         res[name] = json.loads((BENCH / out).read_text())
     if not only or 'design' in only:
         res['design'] = design_time()

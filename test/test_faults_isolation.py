@@ -1,6 +1,7 @@
 """Isolation through real processes (issue 18): loopback only, and a run identity.
 
-- no process of a run (supervisor and nodes) has a socket bound to a non-loopback address;
+- no process of a run (supervisor and nodes) has a socket bound to a non-loopback address, and
+  every node receives its data on a shared-memory port;
 - a status of another run in the same domain (done, error: an orphan's latched one, or a
   forged one) neither ends the run nor reaches its bag;
 - a node killed while another graph runs on the machine leaves no shared-memory file that
@@ -82,6 +83,9 @@ def test_a_run_listens_on_loopback_only(tmp_path: Path) -> None:
         pids = {'supervisor': proc.pid, **run_pids(rundir)}
         assert len(pids) == 6  # the supervisor and its five nodes
         sockets = {name: bound_addresses(pid) for name, pid in pids.items()}
+        ports = {name: sorted(f.name for f in shm_of(pid) if f.name.startswith('fastrtps_port')
+                              and f.name.endswith('_el'))
+                 for name, pid in pids.items() if name != 'supervisor'}
     finally:
         proc.send_signal(signal.SIGINT)
         finish(proc)
@@ -89,6 +93,9 @@ def test_a_run_listens_on_loopback_only(tmp_path: Path) -> None:
     outside = {name: [s for s in socks if not ipaddress.ip_address(s[1]).is_loopback]
                for name, socks in sockets.items()}
     assert not any(outside.values()), f'sockets bound beyond loopback: {outside}'
+    # the data goes over shared memory: every node listens on a port of its own (a profile
+    # with a default unicast locator list of UDP locators alone left SHM out of the data)
+    assert all(ports.values()), f'a node listens on no shared-memory port: {ports}'
     assert_no_leftovers(rundir)
 
 
@@ -216,9 +223,10 @@ def spin(seconds, data=None):
         rclpy.spin_once(node, timeout_sec=0.05)
 
 def until_held(data=None):
-    """until the plant's step has not moved for 2 s"""
+    """until the plant's step has not moved for 6 s (with the recorder stopped, a writer to it
+    slows down once its shared-memory port is full: steps come in bursts)"""
     seen['at'] = time.monotonic()
-    while seen['step'] < 0 or time.monotonic() - seen['at'] < 2.0:
+    while seen['step'] < 0 or time.monotonic() - seen['at'] < 6.0:
         spin(0.1, data)
     return seen['step']
 
@@ -258,7 +266,7 @@ def test_another_runs_progress_does_not_release_a_held_plant(tmp_path: Path) -> 
         os.killpg(os.getpgid(pids['recorder']), signal.SIGSTOP)
         forger.stdin.write('go\n')
         forger.stdin.flush()
-        out, ferr = forger.communicate(timeout=60.0)
+        out, ferr = forger.communicate(timeout=120.0)
         os.killpg(os.getpgid(pids['recorder']), signal.SIGCONT)
         code, err, _ = finish(proc, timeout=180.0)
     finally:

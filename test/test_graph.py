@@ -4,7 +4,8 @@
   ament index as ``ros2 run`` resolves it, one started with a params file;
 - lockstep: the graph without an attacker (``-r effort_cmd:=effort``) and with
   ``attack.type: none`` agree with each other and with :func:`simulate`;
-- realtime mode runs, and its latency and missed-step columns reach the run table.
+- realtime mode runs, and its latency and missed-step columns reach the run table; 30 s of it
+  with the detector keep every message.
 """
 
 from __future__ import annotations
@@ -159,13 +160,44 @@ def test_realtime_mode_records_latency_and_missed_steps(tmp_path: Path) -> None:
     # the state follows the applied efforts: the table is a closed loop, not noise
     assert np.all(np.isfinite(cols['x']))
     # realtime scheduling: the loop's nodes under SCHED_FIFO (or a warning saying why not),
-    # the recorder in the background
+    # the recorder and the detector under SCHED_FIFO below them (or at nice 10, saying why)
     logs = tmp_path / 'rt' / 'logs'
     for node in ('plant', 'ismc_controller', 'fdi_attacker'):
         text = (logs / f'{node}.log').read_text()
         assert ('realtime: SCHED_FIFO priority 50 on' in text
                 or 'SCHED_FIFO 50 refused' in text), (node, text)
-    assert 'realtime: background, nice 10' in (logs / 'recorder.log').read_text()
+    for node in ('recorder', 'attack_detector'):
+        text = (logs / f'{node}.log').read_text()
+        assert ('realtime: background, SCHED_FIFO priority 40 on' in text
+                or ('SCHED_FIFO 40 refused' in text and 'running at nice 10' in text)), text
+
+
+def _fifo_refused() -> str:
+    """'' if this machine lets a process take SCHED_FIFO (in a child: it must not leak)."""
+    code = ('from cartpend_ros.nodes.realtime import set_realtime_priority\n'
+            'print(set_realtime_priority(1))\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60, check=True)
+    return out.stdout.strip()
+
+
+def test_a_realtime_run_with_the_detector_keeps_every_message(tmp_path: Path) -> None:
+    """Issue 15: 30 s at 1 kHz with all five nodes ends with exit 0 and one message per step on
+    every per-step topic. It failed on 2026-12-23 (at steps 44,426 and 25,736 of 60 s): the
+    data went over UDP loopback, not shared memory, and the recorder and the detector ran at
+    nice 10, starved until a loop publisher gave up on a reader 5,000 samples behind."""
+    why = _fifo_refused()
+    if why:
+        pytest.skip(f'realtime scheduling is refused here: {why}')
+    exp = load_experiment(PAPER, {'duration': 30.0, 'mode': 'realtime'}, name='rt30')
+    cols = _graph_table(exp, tmp_path / 'rt30')  # exit 0 and a bag without warnings
+    n = exp.n_steps()
+    for name in ('x', 'effort_cmd', 'effort', 'attack', 'sliding_surface', 'detector_chi2',
+                 'detector_cusum', 'alarm_chi2', 'latency'):
+        assert len(cols[name]) == n, name
+    for name in ('x', 'effort', 'detector_chi2', 'detector_cusum', 'sigma_hat'):
+        assert np.all(np.isfinite(cols[name])), name
+    assert np.isfinite(cols['latency']).mean() > 0.9  # commands arrived, the loop was closed
 
 
 def test_graph_with_the_hardware_and_the_controller_options_equals_simulate(

@@ -113,6 +113,72 @@ def test_graph_environment_is_local_and_per_run(tmp_path: Path) -> None:
     assert addresses == {'127.0.0.1'}
 
 
+def test_the_profile_carries_data_over_shared_memory() -> None:
+    """User data goes over SHM: no default unicast locator list (one of UDP locators alone
+    leaves the SHM transport without a data locator: until 2026-12-24 every message went over
+    UDP loopback), the SHM transport given to the participant, with Fast DDS's own port and
+    segment sizes (larger ones slow a writer down while a reader stalls:
+    ``python bench/stalled_reader.py``)."""
+    import xml.etree.ElementTree as ET
+
+    from cartpend_ros.graph.dds import PROFILE_XML
+
+    root = ET.fromstring(PROFILE_XML)
+    assert not [e for e in root.iter() if e.tag.endswith('defaultUnicastLocatorList')]
+    shm = [d for d in root.iter() if d.tag.endswith('transport_descriptor')
+           and any(e.tag.endswith('type') and e.text == 'SHM' for e in d)]
+    assert len(shm) == 1
+    assert {e.tag.split('}')[-1] for e in shm[0]} == {'transport_id', 'type'}
+    used = [e.text for e in root.iter() if e.tag.endswith('transport_id')]
+    assert used.count('cartpend_shm') == 2  # declared and given to the participant
+
+
+def test_a_runs_lease_outlasts_every_silence_its_watchdogs_wait_out(tmp_path: Path) -> None:
+    """A participant silent for its lease is dropped by its peers, and what they published
+    meanwhile is lost to it (test below): a run's lease is LEASE_MARGIN_S beyond the plant's
+    longest wait (hence beyond the supervisor's stopped-node limit and the recorder's silence
+    limit), never below Fast DDS's 20 s, and it is what the profile written for the run says."""
+    import xml.etree.ElementTree as ET
+
+    from cartpend_ros.experiment import load_experiment
+    from cartpend_ros.graph.dds import LEASE_MARGIN_S, LEASE_MS, lease_ms, write_profile
+    from cartpend_ros.graph.run import STOPPED_MIN_S, plant_silence_limit
+    from cartpend_ros.nodes.common import RECORDER_SILENT_MIN_S
+
+    assert lease_ms(0.0) == LEASE_MS == 20_000
+    assert lease_ms(47.0) == 57_000 and lease_ms(47.0001) == 57_001
+    for effort_timeout in (0.05, 2.0, 30.0, 3600.0):
+        exp = load_experiment(PAPER, {'plant.effort_timeout': effort_timeout})
+        lease_s = lease_ms(plant_silence_limit(exp)) / 1000.0
+        assert lease_s >= plant_silence_limit(exp) + LEASE_MARGIN_S
+        assert lease_s > STOPPED_MIN_S + effort_timeout
+        assert lease_s > max(RECORDER_SILENT_MIN_S, 5.0 * effort_timeout)
+    root = ET.fromstring(write_profile(tmp_path, 57_000).read_text())
+    (dur,) = [e for e in root.iter() if e.tag.endswith('leaseDuration')]
+    assert [(e.tag.split('}')[-1], e.text) for e in dur] == [('sec', '57'), ('nanosec', '0')]
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize('lease', ['run', 'fast_dds_default'])
+def test_a_reader_stopped_beyond_fast_dds_lease_gets_everything_under_the_runs(lease: str
+                                                                               ) -> None:
+    """A reader stopped (SIGSTOP) for 25 s and then resumed, its writer publishing meanwhile
+    (reliable, keep-all, as the graph's data): under the lease a run gives its participants it
+    receives every message; under Fast DDS's 20 s its writer drops it at 20 s, and the messages
+    of the gap never arrive (what made a recorder stopped that long lose a run)."""
+    sys.path.insert(0, str(ROOT / 'bench'))
+    import stalled_reader
+
+    variant = 'run_lease' if lease == 'run' else 'profile'
+    sent, got = stalled_reader.resume(stalled_reader.profile_text(variant), 25.0)
+    assert sent == 4800
+    if lease == 'run':
+        assert got == sent
+    else:
+        assert got < sent - 1000, got
+
+
 # -- two graphs at once --------------------------------------------------------------------------
 def _decoded(bag: Path) -> dict[str, list[str]]:
     """topic -> the repr of every decoded message (NaN-safe comparison), but /plant/status."""

@@ -1,4 +1,4 @@
-"""Realtime scheduling helpers of the nodes (nodes/common.py), without starting ROS.
+"""Realtime scheduling helpers of the nodes (nodes/realtime.py), without starting ROS.
 
 Each case that changes a scheduling attribute runs in a child interpreter: a process cannot
 raise its own niceness back, and SCHED_FIFO must not leak into the test process.
@@ -14,8 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from cartpend_ros.nodes import common
-from cartpend_ros.nodes.realtime import CpuLatencyRequest, process_threads
+from cartpend_ros.nodes.realtime import (
+    BACKGROUND_BELOW,
+    CpuLatencyRequest,
+    background_priority,
+    process_threads,
+    set_realtime_priority,
+)
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith('linux'), reason='Linux only')
 
@@ -85,5 +90,53 @@ def test_realtime_priority_is_applied_to_every_thread_or_refused_with_a_reason()
 
 def test_an_impossible_priority_is_reported_not_raised() -> None:
     # 100 is outside SCHED_FIFO's 1..99 (the experiment loader refuses it earlier)
-    why = common.set_realtime_priority(100)
+    why = set_realtime_priority(100)
     assert 'SCHED_FIFO 100 refused' in why
+
+
+@pytest.mark.parametrize(('loop', 'background'), [(50, 40), (99, 89), (11, 1), (5, 1), (2, 1),
+                                                  (1, 0), (0, 0)])
+def test_background_seats_run_strictly_under_the_loop(loop: int, background: int) -> None:
+    """The recorder and the detector under SCHED_FIFO ``BACKGROUND_BELOW`` levels under the
+    loop, never at or above it (the loop must preempt them), and normal scheduling where
+    there is no level below the loop."""
+    assert BACKGROUND_BELOW == 10
+    assert background_priority(loop) == background
+    assert background == 0 or 1 <= background < loop
+
+
+@pytest.mark.parametrize(('background', 'rt'), [(True, 50), (True, 1), (False, 50), (False, 0)])
+def test_tune_threads_sets_and_says_the_seats_scheduling(background: bool, rt: int) -> None:
+    """What a node logs at its start in realtime mode is what its threads then run at: a
+    background seat SCHED_FIFO 10 under the loop or, where refused or without a level below
+    the loop, nice 10 with the reason; a loop seat SCHED_FIFO at rt_priority, or a warning and
+    normal scheduling; nothing at rt_priority 0."""
+    got = _child(
+        'import json, os\n'
+        'from cartpend_ros.nodes.realtime import tune_threads, process_threads\n'
+        f'level, line = tune_threads({background}, {rt})\n'
+        'tids = process_threads()\n'
+        'print(json.dumps({"level": level, "line": line,\n'
+        '  "fifo": [os.sched_getscheduler(t) == os.SCHED_FIFO for t in tids],\n'
+        '  "prio": [os.sched_getparam(t).sched_priority for t in tids],\n'
+        '  "nice": [os.getpriority(os.PRIO_PROCESS, t) for t in tids]}))')
+    line, fifo, prio, nice = got['line'], got['fifo'], got['prio'], got['nice']
+    assert isinstance(line, str) and isinstance(fifo, list)
+    assert isinstance(prio, list) and isinstance(nice, list)
+    want = background_priority(rt) if background else rt
+    base = os.getpriority(os.PRIO_PROCESS, 0)  # the child's niceness before (inherited)
+    if want and got['level'] == 'info':  # SCHED_FIFO granted
+        assert all(fifo) and set(prio) == {want}
+        assert f'SCHED_FIFO priority {want} on {len(fifo)} threads' in line
+        assert ('background' in line) == background
+    elif want:  # refused: the reason, and a background seat at nice 10
+        assert got['level'] == 'warning' and f'SCHED_FIFO {want} refused' in line
+        assert not any(fifo)
+        assert set(nice) == ({max(base, 10)} if background else {base})
+        assert line.endswith('running at nice 10' if background
+                             else 'running with normal scheduling')
+    elif background:
+        assert (got['level'], line) == ('info', 'realtime: background, nice 10')
+        assert not any(fifo) and set(nice) == {max(base, 10)}
+    else:
+        assert (got['level'], line) == ('', '') and not any(fifo) and set(nice) == {base}

@@ -350,8 +350,9 @@ class Experiment:
                       '(1/dt wall-clock timer)', choices=('lockstep', 'realtime'))
     seed: int = param(0, doc='seed of every random generator of the run', lo=0, hi=2**63 - 1)
     rt_priority: int = param(50, doc='realtime: SCHED_FIFO priority of every thread of the plant, '
-                             'controller and attacker (0: normal scheduling; the recorder runs '
-                             'at nice 10 in realtime mode)', lo=0, hi=99)
+                             'controller and attacker (0: normal scheduling); the recorder and '
+                             'the detector run 10 below it (at nice 10 with 0 or 1)', lo=0,
+                             hi=99)
     rt_cpu_latency: int = param(0, unit='us', doc='realtime: CPU wake-up latency the plant asks '
                                 'the kernel for during the run (PM QoS, /dev/cpu_dma_latency; 0: '
                                 'no deep idle states; -1: no request)', lo=-1, hi=1000000)

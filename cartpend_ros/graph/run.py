@@ -19,7 +19,7 @@ from cartpend_ros.core import topology
 from cartpend_ros.core.errors import GraphError, InputError
 from cartpend_ros.core.params import Experiment
 from cartpend_ros.core.topology import Graph
-from cartpend_ros.graph.dds import dds_variables, graph_environment, write_profile
+from cartpend_ros.graph.dds import dds_variables, graph_environment, lease_ms, write_profile
 from cartpend_ros.graph.domains import allocate_domain
 from cartpend_ros.graph.listener import StatusListener
 from cartpend_ros.graph.processes import NodeProcess, start_node, write_runtime_params
@@ -147,7 +147,8 @@ def run_experiment_graph(exp: Experiment, rundir: Path, *, attacker: bool = True
         config.write_text(dump_experiment(exp))
     bag, logs = rundir / 'bag', rundir / 'logs'
     run_id = new_run_id()
-    profile = write_profile(logs)
+    # the lease outlasts every silence a watchdog waits out (graph/dds.py)
+    profile = write_profile(logs, lease_ms(plant_silence_limit(exp)))
     if detector is None:
         detector = exp.attack_detector.enabled and not external
     detector = bool(detector)

@@ -60,11 +60,7 @@ from cartpend_ros.nodes.announce import (
     waiting_text,
 )
 from cartpend_ros.nodes.delivery import deliver
-from cartpend_ros.nodes.realtime import (
-    process_threads,
-    set_background,
-    set_realtime_priority,
-)
+from cartpend_ros.nodes.realtime import tune_threads
 from cartpend_ros.nodes.startup import Interruptible, init_quietly, rcl_reason
 
 RCLError = rclpy_implementation.RCLError
@@ -188,8 +184,6 @@ def ready_token(name: str, run_id: int) -> str:
 class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
     """Base of the nodes: validated experiment, declared endpoints, readiness, exit code."""
 
-    BACKGROUND_NICE = 10  # realtime mode: the niceness of 'background' seats (the recorder)
-
     def __init__(self, node_name: str, argv: Sequence[str]) -> None:
         super().__init__(node_name, allow_undeclared_parameters=True,
                          automatically_declare_parameters_from_overrides=True)
@@ -279,17 +273,9 @@ class GraphNode(Node):  # type: ignore[misc]  # rclpy is untyped here (mypy.ini)
             return
         first = not self._sched_logged
         self._sched_logged = True
-        if self.seat.realtime == 'background':
-            set_background(self.BACKGROUND_NICE)
-            if first:
-                self.get_logger().info(f'realtime: background, nice {self.BACKGROUND_NICE}')
-        elif self.exp.rt_priority > 0:
-            why = set_realtime_priority(self.exp.rt_priority)
-            if why and first:
-                self.get_logger().warning(f'realtime: {why}; running with normal scheduling')
-            elif first:
-                self.get_logger().info(f'realtime: SCHED_FIFO priority {self.exp.rt_priority} '
-                                       f'on {len(process_threads())} threads')
+        level, line = tune_threads(self.seat.realtime == 'background', self.exp.rt_priority)
+        if first and line:
+            getattr(self.get_logger(), level)(line)
 
     # -- experiment ---------------------------------------------------------------------
     def _runtime(self, name: str, default: Any) -> Any:

@@ -6,7 +6,11 @@ import contextlib
 import os
 import sys
 
-__all__ = ['CpuLatencyRequest', 'process_threads', 'set_background', 'set_realtime_priority']
+__all__ = ['BACKGROUND_BELOW', 'BACKGROUND_NICE', 'CpuLatencyRequest', 'background_priority',
+           'process_threads', 'set_background', 'set_realtime_priority', 'tune_threads']
+
+BACKGROUND_BELOW = 10  # realtime: the background seats' SCHED_FIFO level under the loop's
+BACKGROUND_NICE = 10  # realtime: their niceness where there is no SCHED_FIFO level for them
 
 
 def process_threads() -> list[int]:
@@ -36,6 +40,43 @@ def set_realtime_priority(priority: int) -> str:
             return (f'SCHED_FIFO {priority} refused ({exc.strerror}); needs root or '
                     'CAP_SYS_NICE (e.g. an rtprio limit in /etc/security/limits.conf)')
     return ''
+
+
+def background_priority(rt_priority: int) -> int:
+    """The SCHED_FIFO priority of the background seats (the recorder, the detector) in realtime
+    mode: ``BACKGROUND_BELOW`` under the loop's ``rt_priority`` (at least 1, and always strictly
+    below it, so the loop preempts them at once); 0 (normal scheduling, at
+    ``BACKGROUND_NICE``) when the loop has no SCHED_FIFO (0) or none below it (1).
+
+    They must keep up, not merely run when nothing else does: every message of the loop is
+    reliable and kept for them until they take it, and a loop publisher fails once a reader is
+    5,000 samples behind. At a nice level they also compete with every other process of the
+    machine; under SCHED_FIFO only with the loop, which preempts them. Their work is bounded by
+    the loop's message rate (they drain in batches on a timer and sleep in between).
+    """
+    return max(1, rt_priority - BACKGROUND_BELOW) if rt_priority >= 2 else 0
+
+
+def tune_threads(background: bool, rt_priority: int) -> tuple[str, str]:
+    """Set the scheduling of every thread of this process in realtime mode: a background seat
+    (``background``) SCHED_FIFO at :func:`background_priority`, else at nice
+    ``BACKGROUND_NICE``; any other seat SCHED_FIFO at ``rt_priority`` (none at 0). The log
+    level and line that say what was set ('' and '' when nothing was)."""
+    prio = background_priority(rt_priority) if background else rt_priority
+    why = set_realtime_priority(prio) if prio else ''
+    threads = len(process_threads())
+    if not background:
+        if why:
+            return 'warning', f'realtime: {why}; running with normal scheduling'
+        return ('info', f'realtime: SCHED_FIFO priority {prio} on {threads} threads') if prio \
+            else ('', '')
+    if prio and not why:
+        return 'info', (f'realtime: background, SCHED_FIFO priority {prio} on {threads} '
+                        f'threads (the loop: {rt_priority})')
+    set_background(BACKGROUND_NICE)
+    if why:
+        return 'warning', f'realtime: background: {why}; running at nice {BACKGROUND_NICE}'
+    return 'info', f'realtime: background, nice {BACKGROUND_NICE}'
 
 
 class CpuLatencyRequest:
