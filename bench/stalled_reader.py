@@ -46,8 +46,12 @@ from std_msgs.msg import Float64MultiArray
 rclpy.init()
 node = rclpy.create_node('stalled_' + sys.argv[1])
 qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
-if sys.argv[1] == 'sub':
-    node.create_subscription(Float64MultiArray, '/stalled', lambda m: None, qos)
+if sys.argv[1] == 'sub':  # counts what it receives, says so every 0.25 s
+    got = [0]
+    def on_msg(msg):
+        got[0] += 1
+    node.create_subscription(Float64MultiArray, '/stalled', on_msg, qos)
+    node.create_timer(0.25, lambda: print('got', got[0], flush=True))
     print('up', flush=True)
     rclpy.spin(node)
 pub = node.create_publisher(Float64MultiArray, '/stalled', qos)
@@ -55,7 +59,16 @@ while pub.get_subscription_count() < 1:
     rclpy.spin_once(node, timeout_sec=0.05)
 print('matched', flush=True)
 msg = Float64MultiArray(data=[0.0] * 20)
-t0 = nxt = time.monotonic()
+if sys.argv[1] == 'pub_at':  # for each count read: publish that many at argv[2] Hz, say the total
+    sent = 0
+    for line in sys.stdin:
+        for _ in range(int(line)):
+            pub.publish(msg)
+            sent += 1
+            time.sleep(1.0 / float(sys.argv[2]))
+        print('sent', sent, flush=True)
+    sys.exit(0)
+t0 = nxt = time.monotonic()  # 'pub': 1 kHz for argv[2] s, each second its count and longest
 sec, worst, n = 0, 0.0, 0
 while time.monotonic() - t0 < float(sys.argv[2]):
     a = time.monotonic()
@@ -96,35 +109,6 @@ def profile_text(variant: str) -> str:
     return PROFILE_XML
 
 
-_RESUME = '''
-import sys, time
-import rclpy
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Float64MultiArray
-rclpy.init()
-node = rclpy.create_node('resumed_' + sys.argv[1])
-qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
-if sys.argv[1] == 'sub':
-    got = [0]
-    def on_msg(msg):
-        got[0] += 1
-    node.create_subscription(Float64MultiArray, '/resumed', on_msg, qos)
-    node.create_timer(0.25, lambda: print('got', got[0], flush=True))
-    print('up', flush=True)
-    rclpy.spin(node)
-pub = node.create_publisher(Float64MultiArray, '/resumed', qos)
-while pub.get_subscription_count() < 1:
-    rclpy.spin_once(node, timeout_sec=0.05)
-print('matched', flush=True)
-msg = Float64MultiArray(data=[0.0] * 20)
-sent = 0
-for line in sys.stdin:  # a count: publish that many at RESUME_HZ, then say how many in all
-    for _ in range(int(line)):
-        pub.publish(msg)
-        sent += 1
-        time.sleep(1.0 / float(sys.argv[2]))
-    print('sent', sent, flush=True)
-'''
 RESUME_HZ = 400.0
 
 
@@ -140,11 +124,11 @@ def resume(profile: str, stopped_s: float) -> tuple[int, int]:
         env = graph_environment(lease.domain_id, profile=path)
         procs: list[subprocess.Popen[str]] = []
         try:
-            sub = subprocess.Popen([sys.executable, '-c', _RESUME, 'sub'], env=env, text=True,
+            sub = subprocess.Popen([sys.executable, '-c', _ROLE, 'sub'], env=env, text=True,
                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
             procs.append(sub)
             assert sub.stdout is not None and sub.stdout.readline().strip() == 'up'
-            pub = subprocess.Popen([sys.executable, '-c', _RESUME, 'pub', str(RESUME_HZ)],
+            pub = subprocess.Popen([sys.executable, '-c', _ROLE, 'pub_at', str(RESUME_HZ)],
                                    env=env, text=True, stdin=subprocess.PIPE,
                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
             procs.append(pub)

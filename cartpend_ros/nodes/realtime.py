@@ -64,15 +64,12 @@ def tune_threads(background: bool, rt_priority: int) -> tuple[str, str]:
     level and line that say what was set ('' and '' when nothing was)."""
     prio = background_priority(rt_priority) if background else rt_priority
     why = set_realtime_priority(prio) if prio else ''
-    threads = len(process_threads())
-    if not background:
-        if why:
-            return 'warning', f'realtime: {why}; running with normal scheduling'
-        return ('info', f'realtime: SCHED_FIFO priority {prio} on {threads} threads') if prio \
-            else ('', '')
+    seat, loop = ('background, ', f' (the loop: {rt_priority})') if background else ('', '')
     if prio and not why:
-        return 'info', (f'realtime: background, SCHED_FIFO priority {prio} on {threads} '
-                        f'threads (the loop: {rt_priority})')
+        return 'info', (f'realtime: {seat}SCHED_FIFO priority {prio} on '
+                        f'{len(process_threads())} threads{loop}')
+    if not background:
+        return ('warning', f'realtime: {why}; running with normal scheduling') if why else ('', '')
     set_background(BACKGROUND_NICE)
     if why:
         return 'warning', f'realtime: background: {why}; running at nice {BACKGROUND_NICE}'
