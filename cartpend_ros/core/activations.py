@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from cartpend_ros.core.elementary import tanh
 from cartpend_ros.core.params import ACTIVATIONS, n_features
 
 F64 = NDArray[np.float64]
@@ -51,16 +52,16 @@ def make_activation(psi: str, rbf_centers: tuple[float, ...] = (), rbf_width: fl
     return Activation(kind, np.ascontiguousarray(centers), float(rbf_width))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def psi_lanes(kind: int, CENT: F64, WIDTH: F64, E: F64, OUT: F64, o: int) -> None:
     """Psi(e) of every lane b into rows o ... o + n - 1 of ``OUT`` (lanes last) from E (4, nb);
     CENT (nb, n, 4), WIDTH (nb,) per lane. The one implementation: :func:`psi_eval` is this
-    with one lane."""
+    with one lane. tanh is :func:`~cartpend_ros.core.elementary.tanh`, which vectorizes."""
     nb = E.shape[1]
     if kind == TANH:
         for i in range(4):
             for b in range(nb):
-                OUT[o + i, b] = np.tanh(E[i, b])
+                OUT[o + i, b] = tanh(E[i, b])
     elif kind == LOGISTIC:
         for i in range(4):
             for b in range(nb):
