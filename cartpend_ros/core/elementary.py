@@ -84,3 +84,78 @@ def tanh(x: float) -> float:
         t = 1.0 - f
         return -t if x < 0.0 else t
     return x if x == 0.0 else x + x * f  # tanh(-0) = -0
+
+
+# Cephes' sin and cos: x = y pi/4 + z (y an even integer), then the polynomial of sin or of cos
+# on |z| <= pi/4 by the octant. pi/4 is in four parts (SLEEF's of pi, over 4; their sum is pi/4
+# within 1.2e-41) of which the first three have at most 25 bits, so that their products with
+# y are exact for y < 2^28. Beyond SIN_LIMIT :func:`sin` and :func:`cos` call the C library's.
+_DP1, _DP2 = 0.25 * 3.1415926218032836914, 0.25 * 3.1786509424591713469e-08
+_DP3, _DP4 = 0.25 * 1.2246467864107188502e-16, 0.25 * 1.2736634327021899816e-24
+_S0, _S1, _S2 = 1.58962301576546568060e-10, -2.50507477628578072866e-8, 2.75573136213857245213e-6
+_S3, _S4, _S5 = -1.98412698295895385996e-4, 8.33333333332211858878e-3, -1.66666666666666307295e-1
+_C0, _C1, _C2 = -1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.75573141792967388112e-7
+_C3, _C4, _C5 = 2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2
+_FOUR_OVER_PI = 1.27323954473516268615
+SIN_LIMIT = 1048576.0
+"""|x| up to which :func:`sin_reduced` and :func:`cos_reduced` are accurate (2^20)."""
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _octant(a: float) -> tuple[float, float, float]:
+    """For a >= 0: the reduced z (|z| <= pi/4), j in {0, 2} (2: the cosine's polynomial for
+    sin) and the octant's sign flip (1.0 or 0.0) of sin, Cephes' way, in float arithmetic."""
+    y = np.floor(a * _FOUR_OVER_PI)
+    j = y - 8.0 * np.floor(y * 0.125)  # y mod 8
+    odd = j - 2.0 * np.floor(j * 0.5)
+    y = y + odd
+    j = j + odd
+    j = j - 8.0 * np.floor(j * 0.125)  # 0, 2, 4, 6 (8 -> 0)
+    flip = 1.0 if j > 3.0 else 0.0
+    j = j - 4.0 * flip
+    z = (((a - y * _DP1) - y * _DP2) - y * _DP3) - y * _DP4
+    return z, j, flip
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _polys(z: float) -> tuple[float, float]:
+    """sin(z) and cos(z) for |z| <= pi/4 (Cephes' polynomials)."""
+    zz = z * z
+    s = z + z * zz * (((((_S0 * zz + _S1) * zz + _S2) * zz + _S3) * zz + _S4) * zz + _S5)
+    c = 1.0 - 0.5 * zz + zz * zz * (((((_C0 * zz + _C1) * zz + _C2) * zz + _C3) * zz + _C4)
+                                    * zz + _C5)
+    return s, c
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def sin_reduced(x: float) -> float:
+    """sin(x) for |x| <= SIN_LIMIT in straight-line arithmetic (a loop over lanes vectorizes
+    it); for other x use :func:`sin`."""
+    z, j, flip = _octant(abs(x))
+    s, c = _polys(z)
+    r = c if j == 2.0 else s
+    neg = (x < 0.0) != (flip != 0.0)
+    return x if x == 0.0 else (-r if neg else r)  # sin(-0) = -0
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def cos_reduced(x: float) -> float:
+    """cos(x) for |x| <= SIN_LIMIT in straight-line arithmetic; for other x :func:`cos`."""
+    z, j, flip = _octant(abs(x))
+    s, c = _polys(z)
+    r = s if j == 2.0 else c
+    neg = (flip != 0.0) != (j == 2.0)  # cos(a) = sin(a + pi/2): one octant further
+    return -r if neg else r
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def sin(x: float) -> float:
+    """sin(x): :func:`sin_reduced` where it is accurate, the C library's beyond (and for
+    non-finite x)."""
+    return sin_reduced(x) if abs(x) <= SIN_LIMIT else float(np.sin(x))
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def cos(x: float) -> float:
+    """cos(x): :func:`cos_reduced` where it is accurate, the C library's beyond."""
+    return cos_reduced(x) if abs(x) <= SIN_LIMIT else float(np.cos(x))

@@ -63,7 +63,7 @@ F64 = NDArray[np.float64]
 P_L, P_C, P_A, P_B, P_ABC, P_KEQ, P_KLQR = 0, 4, 8, 24, 28, 44, 48
 (P_LB, P_C1, P_C2, P_XI, P_CHI, P_ETA, P_BETA, P_R, P_ALPHA, P_CTRL, P_COMP, P_FF, P_ADAPT,
  P_EULER, P_DT, P_BTB, P_N, P_RHO, P_TA, P_TB, P_WBOUND, P_LEAK, P_FLIM, P_DRMAX,
- P_PHI) = range(53, 78)
+ P_MKEEP, P_MGAIN, P_PHI) = range(53, 80)
 
 # Control laws (the slot P_CTRL), codes in the order of params.CONTROLS.
 CTRL_ISMC, CTRL_SF, CTRL_LQR, CTRL_SMC = (CONTROLS.index(c) for c in
@@ -160,6 +160,9 @@ def pack_controller(exp: Experiment) -> ControllerSetup:
     cp[P_LEAK] = c.w_leakage
     cp[P_FLIM] = c.force_limit
     cp[P_DRMAX] = c.delta_r_max
+    hc = 0.5 * c.chi * dt  # the trapezoid step of (17)-(18): M_k = (keep M + dt/2 F) gain
+    cp[P_MKEEP] = 1.0 - hc
+    cp[P_MGAIN] = 1.0 / (1.0 + hc)
     cp[P_PHI:P_PHI + n] = c.Phi
     cs0 = np.zeros(state_size(n))
     w_hat_view(cs0, n)[:] = c.W_hat0
@@ -209,7 +212,7 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
     o_M = state_block(n, BLK_M)
     o_FM = state_block(n, BLK_FM)
     c_psi = SC_PSI
-    c_FN, c_rhs, c_v, c_FM, c_A, c_btv, c_S, c_low, c_lam = _scratch_rows(n)
+    c_rhs, c_A, c_btv, c_S, c_low, c_lam = _scratch_rows(n)
 
     psi_lanes(kind, CENT, WIDTH, E, SC, c_psi)
 
@@ -296,41 +299,33 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
             for b in range(nb):
                 vi = ((E[i, b] - CS[S_EF + i, b]) / CP[P_XI, b] - SC[c_S, b]
                       - CP[P_B + i, b] * CS[S_TAUF, b])
-                SC[c_v + i, b] = vi
                 SC[c_btv, b] += CP[P_B + i, b] * vi
-        for i in range(n):
-            for b in range(nb):
-                SC[c_FN + i, b] = CS[o_psif + i, b] * SC[c_btv, b]
-            for j in range(n):
-                for b in range(nb):
-                    SC[c_FM + i * n + j, b] = (CP[P_BTB, b] * CS[o_psif + i, b]
-                                               * CS[o_psif + j, b])
         if euler:
-            for i in range(n * n):
-                for b in range(nb):
-                    CS[o_M + i, b] += CP[P_DT, b] * (-CP[P_CHI, b] * CS[o_M + i, b]
-                                                     + CS[o_FM + i, b])
             for i in range(n):
                 for b in range(nb):
                     CS[o_N + i, b] += CP[P_DT, b] * (-CP[P_CHI, b] * CS[o_N + i, b]
                                                      + CS[o_FN + i, b])
+                    CS[o_FN + i, b] = CS[o_psif + i, b] * SC[c_btv, b]
+                for j in range(n):
+                    ij = i * n + j
+                    for b in range(nb):
+                        CS[o_M + ij, b] += CP[P_DT, b] * (-CP[P_CHI, b] * CS[o_M + ij, b]
+                                                          + CS[o_FM + ij, b])
+                        CS[o_FM + ij, b] = CP[P_BTB, b] * CS[o_psif + i, b] * CS[o_psif + j, b]
         else:
-            for i in range(n * n):
-                for b in range(nb):
-                    hc = 0.5 * CP[P_CHI, b] * CP[P_DT, b]
-                    CS[o_M + i, b] = ((1.0 - hc) * CS[o_M + i, b] + 0.5 * CP[P_DT, b]
-                                      * (CS[o_FM + i, b] + SC[c_FM + i, b])) * (1.0 / (1.0 + hc))
             for i in range(n):
                 for b in range(nb):
-                    hc = 0.5 * CP[P_CHI, b] * CP[P_DT, b]
-                    CS[o_N + i, b] = ((1.0 - hc) * CS[o_N + i, b] + 0.5 * CP[P_DT, b]
-                                      * (CS[o_FN + i, b] + SC[c_FN + i, b])) * (1.0 / (1.0 + hc))
-        for i in range(n * n):
-            for b in range(nb):
-                CS[o_FM + i, b] = SC[c_FM + i, b]
-        for i in range(n):
-            for b in range(nb):
-                CS[o_FN + i, b] = SC[c_FN + i, b]
+                    fn = CS[o_psif + i, b] * SC[c_btv, b]
+                    CS[o_N + i, b] = (CP[P_MKEEP, b] * CS[o_N + i, b] + 0.5 * CP[P_DT, b]
+                                      * (CS[o_FN + i, b] + fn)) * CP[P_MGAIN, b]
+                    CS[o_FN + i, b] = fn
+                for j in range(n):
+                    ij = i * n + j
+                    for b in range(nb):
+                        fm = CP[P_BTB, b] * CS[o_psif + i, b] * CS[o_psif + j, b]
+                        CS[o_M + ij, b] = (CP[P_MKEEP, b] * CS[o_M + ij, b] + 0.5 * CP[P_DT, b]
+                                           * (CS[o_FM + ij, b] + fm)) * CP[P_MGAIN, b]
+                        CS[o_FM + ij, b] = fm
 
     # --- sliding surface (26); the conventional SMC's S = L e has no integral term ---
     for b in range(nb):
@@ -395,7 +390,12 @@ def controller_lanes(k: int, E: F64, CP: F64, kind: int, CENT: F64, WIDTH: F64, 
                 z = CP[P_LB, b] * SC[c_S, b]
                 CS[S_DR, b] = ((CS[S_DR, b] + hd * (CS[S_GPREV, b] + CP[P_R, b] * abs(z)))
                                / (1.0 + hd * CP[P_R, b] * CP[P_ALPHA, b]))
-        _bound_estimates(CP, CS, SC[c_low], o_W, n)
+        bounded = False  # the options off in every lane (the paper's law): nothing to bound
+        for b in range(nb):
+            if CP[P_WBOUND, b] > 0.0 or CP[P_DRMAX, b] > 0.0:
+                bounded = True
+        if bounded:
+            _bound_estimates(CP, CS, SC[c_low], o_W, n)
 
     # right sides at step k, kept for the next trapezoid step
     for i in range(n):
@@ -546,21 +546,18 @@ def controller_step(k: int, e: F64, cp: F64, kind: int, centers: F64, width: flo
 
 
 @njit(cache=True)
-def _scratch_rows(n: int) -> tuple[int, int, int, int, int, int, int, int, int]:
+def _scratch_rows(n: int) -> tuple[int, int, int, int, int, int]:
     """First rows of the blocks of the scratch ``SC`` of :func:`controller_lanes`, after
-    Psi(e_k) (n rows at SC_PSI): F^N_k (n), the right side of the W_hat solve (n), v (4),
-    F^M_k (n^2), the matrix of the W_hat solve (n^2), B^T v, S_k and Newton's lower bound (one
-    row each), then the scratch of lambda_min_lanes (newton_scratch_rows(n))."""
-    c_FN = SC_PSI + n
-    c_rhs = c_FN + n
-    c_v = c_rhs + n
-    c_FM = c_v + 4
-    c_A = c_FM + n * n
+    Psi(e_k) (n rows at SC_PSI): the right side of the W_hat solve (n), its matrix (n^2),
+    B^T v, S_k and Newton's lower bound (one row each), then the scratch of lambda_min_lanes
+    (newton_scratch_rows(n))."""
+    c_rhs = SC_PSI + n
+    c_A = c_rhs + n
     c_btv = c_A + n * n
     c_S = c_btv + 1
     c_low = c_S + 1
     c_lam = c_low + 1
-    return c_FN, c_rhs, c_v, c_FM, c_A, c_btv, c_S, c_low, c_lam
+    return c_rhs, c_A, c_btv, c_S, c_low, c_lam
 
 
 @njit(cache=True)

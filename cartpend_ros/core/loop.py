@@ -112,7 +112,7 @@ from cartpend_ros.core.sensor_attacks import (
     pack_sensor_attack,
 )
 from cartpend_ros.core.signals import (
-    disturbance,
+    disturbance_lanes,
     disturbance_noise,
     pack_disturbance,
     pack_reference,
@@ -222,6 +222,7 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     SIG = np.zeros(nb)
     ACT = np.zeros(nb)
     WD = np.zeros(nb)
+    WDN = np.zeros(nb)  # w_d of the step, for the lanes still running
     TT = np.zeros(nb)
     ZERO = np.zeros(nb)
     SC = np.empty((lane_scratch_rows(n), nb))
@@ -231,7 +232,6 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     apsi = np.empty(max(int(AP[0, Q_N]), 1))
     dt = dt_ns / 1e9
     na = NA.shape[1]
-    nd = ND.shape[1]
     o_w = state_block(n, BLK_W)
     c_x = COL_W_HAT + n  # the columns after the weights
     nsel = sel.shape[0]
@@ -301,6 +301,7 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             T0 = reference_input(RP[0], t)
         measure_lanes(k, X, R, HP, NS, SP, SS, SN, sense, satt, Y, YC, E, ET, S5)
         controller_lanes(k, E, CP, ckind, CCENT, CWIDTH, CS, SC, COUT, LW, with_lambda)
+        disturbance_lanes(k, t, DP, ET[0], ND, WDN)
         for b in range(nb):
             if FAILED[b] >= 0:
                 continue
@@ -320,7 +321,6 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             if satt:
                 covert_advance(aout[0], SP[b], SS[b])
             tau = tau_cmd + aout[0]
-            wd = disturbance(DP[b], t, ET[0, b], ND[b, k] if k < nd else 0.0)
             if not np.isfinite(tau) or not np.isfinite(COUT[O_S, b]):
                 FAILED[b] = k
                 continue
@@ -332,7 +332,7 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
             CMD[b] = tau_cmd
             SIG[b] = aout[0]
             ACT[b] = aout[1]
-            WD[b] = wd
+            WD[b] = WDN[b]
             TT[b] = T
             if det:  # sigma_hat_k = Psi(e_k) W_hat_k, as detector_step computes it
                 sh = 0.0

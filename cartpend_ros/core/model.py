@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from cartpend_ros.core.elementary import SIN_LIMIT, cos_reduced, sin_reduced
 from cartpend_ros.core.errors import InputError
 from cartpend_ros.core.params import PLANT_MODELS, RobotParams
 
@@ -142,6 +143,15 @@ def deriv_lanes(model: int, C: F64, X: F64, TAU: F64, W1: F64, W2: F64, OUT: F64
                              + C[4 * r + 2, b] * X[2, b] + C[4 * r + 3, b] * X[3, b]
                              + C[16 + r, b] * TAU[b] - w * C[20, b])
     else:
+        # sin and cos of theta into OUT's rows 2 and 3 first (vector instructions; the C
+        # library's beyond SIN_LIMIT), the same bits as core.elementary's sin and cos
+        for b in range(nb):
+            OUT[2, b] = sin_reduced(X[1, b])
+            OUT[3, b] = cos_reduced(X[1, b])
+        for b in range(nb):
+            if not abs(X[1, b]) <= SIN_LIMIT:
+                OUT[2, b] = np.sin(X[1, b])
+                OUT[3, b] = np.cos(X[1, b])
         for b in range(nb):
             m_c = C[21, b]
             M_p = C[22, b]
@@ -157,9 +167,8 @@ def deriv_lanes(model: int, C: F64, X: F64, TAU: F64, W1: F64, W2: F64, OUT: F64
             # omega_g = M0 omega / D, M0 the mass matrix at rest.
             wg1 = ((m_c + M_p) * w1 + M_p * l * w2) * invD
             wg2 = (M_p * l * w1 + J * w2) * invD
-            th = X[1, b]
-            s = np.sin(th)
-            co = np.cos(th)
+            s = OUT[2, b]
+            co = OUT[3, b]
             m11 = m_c + M_p
             m12 = M_p * l * co
             m22 = J

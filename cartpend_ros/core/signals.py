@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from cartpend_ros.core.elementary import SIN_LIMIT, sin, sin_reduced
 from cartpend_ros.core.params import (
     DISTURBANCE_TYPES,
     REFERENCE_TYPES,
@@ -96,17 +97,41 @@ def pack_disturbance(p: DisturbanceParams) -> F64:
     return np.array([float(DIST_CODES[p.type]), p.amplitude, p.frequency])
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline='always', error_model='numpy')
 def disturbance(dp: F64, t: float, e1: float, n_k: float) -> float:
-    """w_d at t (s), given the cart tracking error ``e1`` (m) and the k-th noise draw ``n_k``."""
+    """w_d at t (s), given the cart tracking error ``e1`` (m) and the k-th noise draw ``n_k``;
+    the sine is :func:`~cartpend_ros.core.elementary.sin`."""
     kind = int(dp[0])
     if kind == DIST_PAPER:
-        return float(dp[1] * np.sin(e1 * t))
+        return float(dp[1] * sin(e1 * t))
     if kind == DIST_SINE:
-        return float(dp[1] * np.sin(dp[2] * t))
+        return float(dp[1] * sin(dp[2] * t))
     if kind == DIST_NOISE:
         return float(dp[1] * n_k)
     return 0.0
+
+
+@njit(cache=True, error_model='numpy')
+def disturbance_lanes(k: int, t: float, DP: F64, E1: F64, ND: F64, WD: F64) -> None:
+    """w_d of every lane b at step k into WD[b]: :func:`disturbance` of DP[b], E1[b] (the
+    cart's error) and the draw ND[b, k] (none when ND has no column k), the same bits, with
+    the sines of the lanes in vector instructions (the C library's beyond SIN_LIMIT after)."""
+    nb = WD.shape[0]
+    noise = k < ND.shape[1]
+    for b in range(nb):
+        kind = DP[b, 0]
+        paper = kind == DIST_PAPER
+        x = E1[b] * t if paper else DP[b, 2] * t
+        s = sin_reduced(x)
+        n_k = ND[b, k] if noise else 0.0
+        WD[b] = (DP[b, 1] * s if paper or kind == DIST_SINE
+                 else (DP[b, 1] * n_k if kind == DIST_NOISE else 0.0))
+    for b in range(nb):
+        kind = DP[b, 0]
+        paper = kind == DIST_PAPER
+        x = E1[b] * t if paper else DP[b, 2] * t
+        if (paper or kind == DIST_SINE) and not abs(x) <= SIN_LIMIT:
+            WD[b] = DP[b, 1] * np.sin(x)
 
 
 def noise_sequence(seed: int, stream: int, n: int) -> F64:
