@@ -231,3 +231,21 @@ def attack_from_psi(k: int, tau_cmd: float, noise_k: float, ap: F64, ast: F64, p
         ast[0] = tau_cmd + sigma
     out[0] = sigma
     out[1] = 1.0 if active else 0.0
+
+
+@njit(cache=True, error_model='numpy')
+def nn_attack_lanes(k: int, PSI: F64, o_psi: int, AP: F64, SIG: F64, ACT: F64) -> None:
+    """The paper's nn attack of every lane b at step k: sigma_k into SIG[b], 1.0 into ACT[b]
+    while its window is open (else 0.0 and 0.0); AP[b] the lane's packed attack (its type
+    must be nn), Psi(e_k) in rows ``o_psi`` ... of PSI (lanes last). The bits of
+    :func:`attack_from_psi` of each lane, the lanes in vector instructions."""
+    nb = SIG.shape[0]
+    for b in range(nb):
+        SIG[b] = 0.0
+    for i in range(int(AP[0, Q_N])):
+        for b in range(nb):
+            SIG[b] += PSI[o_psi + i, b] * AP[b, Q_W + i]
+    for b in range(nb):
+        active = AP[b, Q_KSTART] <= k and k < AP[b, Q_KSTOP]  # whole steps, exact as floats
+        SIG[b] = SIG[b] + AP[b, Q_DELTA] if active else 0.0
+        ACT[b] = 1.0 if active else 0.0

@@ -36,36 +36,19 @@ from numba import get_num_threads, njit, prange
 from numpy.typing import NDArray
 
 from cartpend_ros.core.attacks import (
+    A_NN,
     Q_N,
     Q_STRUCTURAL,
+    Q_TYPE,
     attack_from_psi,
     attack_noise,
     attack_observe,
     attack_step,
+    nn_attack_lanes,
     pack_attack,
 )
 from cartpend_ros.core.columns import (
-    COL_ATTACK,
-    COL_EFFORT,
-    COL_EFFORT_CMD,
-    COL_REFERENCE,
-    COL_SLIDING_SURFACE,
-    COL_STATE,
-    COL_T,
-    COL_W_HAT,
     DETECTOR_COLUMNS,
-    EXTRA_ATTACK_ACTIVE,
-    EXTRA_DELTA_R_HAT,
-    EXTRA_EFFORT_APPLIED,
-    EXTRA_LAMBDA_MIN,
-    EXTRA_MEASURED,
-    EXTRA_RECEIVED,
-    EXTRA_REFERENCE_INPUT,
-    EXTRA_SATURATED,
-    EXTRA_TAU_1,
-    EXTRA_TAU_2,
-    EXTRA_TAU_3,
-    N_EXTRA,
     table_columns,
 )
 from cartpend_ros.core.detection import N_DOUT, detector_update, pack_detector
@@ -84,9 +67,6 @@ from cartpend_ros.core.ismc import (
     O_DR,
     O_LMIN,
     O_S,
-    O_TAU1,
-    O_TAU2,
-    O_TAU3,
     P_N,
     P_STRUCTURAL,
     SC_PSI,
@@ -104,6 +84,7 @@ from cartpend_ros.core.metric_rules import (
 )
 from cartpend_ros.core.model import LINEAR, MODEL_CODES, plant_coefficients, rk4_lanes
 from cartpend_ros.core.params import Experiment
+from cartpend_ros.core.recording import column_sources, write_row
 from cartpend_ros.core.sensor_attacks import (
     S_STRUCTURAL,
     SQ_ON,
@@ -157,13 +138,6 @@ def tile_lanes(n_exp: int, threads: int, most: int | None = None) -> int:
     per = -(-max(n_exp, 1) // max(threads, 1))
     tiles = -(-per // (LANES if most is None else most))  # tiles per thread
     return max(1, -(-per // tiles))
-
-
-# Where the loop finds a recorded column: the time, a row of the plant state X or of the
-# reference state R, of the controller's outputs or state, or one of its per-lane arrays.
-# K_DET: the detector's output of the step (core/detection.py).
-(K_T, K_X, K_R, K_OUT, K_CS, K_CMD, K_TAU, K_SIG, K_TT, K_ACT, K_Y, K_APP, K_SAT, K_YC,
- K_DET) = range(15)
 
 
 @njit(cache=True)
@@ -229,50 +203,17 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
     LW = np.empty(jacobi_scratch_size(n))
     COUT = np.empty((N_OUT, nb))
     aout = np.empty(2)
+    SIGN = np.zeros(nb)  # the nn attack of every lane, when all of them have it on e_k's Psi
+    ACTN = np.zeros(nb)
+    nn = True
+    for b in range(nb):
+        nn = nn and AP[b, Q_TYPE] == A_NN and SAMEPSI[b]
     apsi = np.empty(max(int(AP[0, Q_N]), 1))
     dt = dt_ns / 1e9
     na = NA.shape[1]
     o_w = state_block(n, BLK_W)
-    c_x = COL_W_HAT + n  # the columns after the weights
     nsel = sel.shape[0]
-    # where each position of a row (table_columns(n)) comes from: a kind K_* and an index
-    kind = np.empty(c_x + N_EXTRA + N_DOUT, dtype=np.int64)
-    index = np.zeros(c_x + N_EXTRA + N_DOUT, dtype=np.int64)
-    kind[COL_T] = K_T
-    for i in range(4):
-        kind[COL_STATE[i]] = K_X
-        index[COL_STATE[i]] = i
-        kind[COL_REFERENCE[i]] = K_R
-        index[COL_REFERENCE[i]] = i
-    kind[COL_EFFORT_CMD] = K_CMD
-    kind[COL_EFFORT] = K_TAU
-    kind[COL_ATTACK] = K_SIG
-    kind[COL_SLIDING_SURFACE] = K_OUT
-    index[COL_SLIDING_SURFACE] = O_S
-    for i in range(n):
-        kind[COL_W_HAT + i] = K_CS
-        index[COL_W_HAT + i] = o_w + i
-    kind[c_x + EXTRA_REFERENCE_INPUT] = K_TT
-    kind[c_x + EXTRA_ATTACK_ACTIVE] = K_ACT
-    kind[c_x + EXTRA_EFFORT_APPLIED] = K_APP if act else K_TAU
-    kind[c_x + EXTRA_SATURATED] = K_SAT
-    for i in range(4):
-        kind[c_x + EXTRA_MEASURED[i]] = K_Y if sense else K_X
-        index[c_x + EXTRA_MEASURED[i]] = i
-        kind[c_x + EXTRA_RECEIVED[i]] = K_YC if satt else (K_Y if sense else K_X)
-        index[c_x + EXTRA_RECEIVED[i]] = i
-    for x, o in ((EXTRA_DELTA_R_HAT, O_DR), (EXTRA_LAMBDA_MIN, O_LMIN), (EXTRA_TAU_1, O_TAU1),
-                 (EXTRA_TAU_2, O_TAU2), (EXTRA_TAU_3, O_TAU3)):
-        kind[c_x + x] = K_OUT
-        index[c_x + x] = o
-    for j in range(N_DOUT):
-        kind[c_x + N_EXTRA + j] = K_DET
-        index[c_x + N_EXTRA + j] = j
-    SRC = np.empty(nsel, dtype=np.int64)
-    IDX = np.empty(nsel, dtype=np.int64)
-    for j in range(nsel):
-        SRC[j] = kind[sel[j]]
-        IDX[j] = index[sel[j]]
+    SRC, IDX = column_sources(n, o_w, sel, sense, satt, act)
     ACC = np.empty((acc_rows(n) if stream else 0, nb))
     WR = np.ascontiguousarray(WREF.T)  # (n, nb)
     ACCTMP = np.empty((acc_scratch_rows(n), nb))
@@ -302,22 +243,30 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
         measure_lanes(k, X, R, HP, NS, SP, SS, SN, sense, satt, Y, YC, E, ET, S5)
         controller_lanes(k, E, CP, ckind, CCENT, CWIDTH, CS, SC, COUT, LW, with_lambda)
         disturbance_lanes(k, t, DP, ET[0], ND, WDN)
+        if nn:
+            nn_attack_lanes(k, SC, SC_PSI, AP, SIGN, ACTN)
         for b in range(nb):
             if FAILED[b] >= 0:
                 continue
-            for i in range(4):
-                e[i] = E[i, b]
             T = T0 if same_ref else reference_input(RP[b], t)
             tau_cmd = command_lane(b, T, CP, CS, COUT)
-            noise = NA[b, k] if k < na else 0.0
-            if SAMEPSI[b]:
-                for i in range(apsi.shape[0]):
-                    apsi[i] = SC[SC_PSI + i, b]
-                attack_observe(k, e, AP[b], AST[b])
-                attack_from_psi(k, tau_cmd, noise, AP[b], AST[b], apsi, aout)
+            if nn:  # the bits of attack_from_psi, computed for all lanes above
+                aout[0] = SIGN[b]
+                aout[1] = ACTN[b]
+                if ACTN[b] == 0.0:
+                    AST[b, 0] = tau_cmd + 0.0
             else:
-                attack_step(k, e, tau_cmd, noise, AP[b], akind[b], ACENT[b], AWIDTH[b], AST[b],
-                            apsi, aout)
+                for i in range(4):
+                    e[i] = E[i, b]
+                noise = NA[b, k] if k < na else 0.0
+                if SAMEPSI[b]:
+                    for i in range(apsi.shape[0]):
+                        apsi[i] = SC[SC_PSI + i, b]
+                    attack_observe(k, e, AP[b], AST[b])
+                    attack_from_psi(k, tau_cmd, noise, AP[b], AST[b], apsi, aout)
+                else:
+                    attack_step(k, e, tau_cmd, noise, AP[b], akind[b], ACENT[b], AWIDTH[b],
+                                AST[b], apsi, aout)
             if satt:
                 covert_advance(aout[0], SP[b], SS[b])
             tau = tau_cmd + aout[0]
@@ -341,41 +290,9 @@ def _run_lanes(n_steps: int, dt_ns: int, model: int, substeps: int, ckind: int, 
                 for i in range(4):
                     ydet[i] = Q[i, b]
                 detector_update(ydet, tau_cmd, sh, DDP[b], DDS[b], DOUT[b])
-        # the selected columns of row k, one column at a time over the lanes (a lane that
-        # failed gets NaN in these rows at the end)
-        for j in range(nsel):
-            kd = SRC[j]
-            ix = IDX[j]
-            if kd == K_T:
-                for b in range(nb):
-                    OUT[b, k, j] = t
-            elif kd == K_X:
-                for b in range(nb):
-                    OUT[b, k, j] = X[ix, b]
-            elif kd == K_R:
-                for b in range(nb):
-                    OUT[b, k, j] = R[ix, b]
-            elif kd == K_OUT:
-                for b in range(nb):
-                    OUT[b, k, j] = COUT[ix, b]
-            elif kd == K_CS:
-                for b in range(nb):
-                    OUT[b, k, j] = CS[ix, b]
-            elif kd == K_Y:
-                for b in range(nb):
-                    OUT[b, k, j] = Y[ix, b]
-            elif kd == K_YC:
-                for b in range(nb):
-                    OUT[b, k, j] = YC[ix, b]
-            elif kd == K_DET:
-                for b in range(nb):
-                    OUT[b, k, j] = DOUT[b, ix]
-            else:
-                L = CMD if kd == K_CMD else (TAU if kd == K_TAU else (
-                    SIG if kd == K_SIG else (TT if kd == K_TT else (
-                        APP if kd == K_APP else (SAT if kd == K_SAT else ACT)))))
-                for b in range(nb):
-                    OUT[b, k, j] = L[b]
+        # the selected columns of row k (a lane that failed gets NaN in these rows at the end)
+        write_row(OUT, k, SRC, IDX, t, X, R, COUT, CS, Y, YC, DOUT, CMD, TAU, SIG, TT, APP,
+                  SAT, ACT)
         if stream:
             accumulate_lanes(k, n_steps, k_settle, ET, TAU, CMD, SIG, ACT, SAT, COUT[O_S],
                              COUT[O_DR], COUT[O_LMIN], CS, o_w, SC, SC_PSI, n, WR, ETA,
