@@ -86,3 +86,95 @@ def test_the_packaged_style_is_a_valid_matplotlib_style() -> None:
         import matplotlib
 
         assert matplotlib.rcParams['pdf.fonttype'] == 42
+
+
+def _texts_overlap(a: object, b: object) -> bool:
+    return bool(a.x0 < b.x1 - 1 and b.x0 < a.x1 - 1 and a.y0 < b.y1 - 1 and b.y0 < a.y1 - 1)
+
+
+def test_the_distribution_figures_fixed_layout_keeps_every_text_inside_and_apart(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The histograms and the scatter of a random sweep are placed at fixed margins instead of
+    by the constrained layout: every text (titles, labels, ticks, offsets, the non-finite
+    note) stays on the canvas and no two overlap, with metrics of very different scales."""
+    from dataclasses import dataclass, field
+
+    from matplotlib.text import Text
+
+    from cartpend_ros.analysis import sweep_plots
+
+    @dataclass
+    class Axis:
+        name: str
+        kind: str = 'uniform'
+        values: None = None
+        texts: tuple[str, ...] = ()
+        size: int = 0
+        numeric: bool = True
+
+        def label(self) -> str:
+            return f'{self.name} (N)'
+
+    @dataclass
+    class Design:
+        config: str = 'config/paper.yaml'
+        size: int = 400
+        grid_axes: tuple[Axis, ...] = ()
+        random_axes: tuple[Axis, ...] = field(default_factory=lambda: (
+            Axis('fdi_attacker.attack.W[1]'), Axis('ismc_controller.c2')))
+
+        def values(self, i: int) -> dict[str, float]:
+            return {'fdi_attacker.attack.W[1]': -2.0 + 0.01 * i,
+                    'ismc_controller.c2': 1e-5 * (i % 17)}
+
+    @dataclass
+    class Result:
+        index: int
+        metrics: dict[str, float]
+
+    rng = np.random.default_rng(3)
+    scales = [1e-5, 0.3, 1e4, 250.0, 1e6, 1.2]
+    results = [Result(i, {m: float(s * rng.lognormal()) for m, s in
+                          zip(sweep_plots.PLOT_METRICS, scales, strict=True)})
+               for i in range(400)]
+    results[7].metrics['e_x_max'] = float('nan')  # the "non-finite left out" note
+    figures: list[object] = []
+    make = sweep_plots._figure
+
+    def keep(*args: object, **kw: object) -> tuple[object, object]:
+        fig, axes = make(*args, **kw)  # type: ignore[arg-type]
+        figures.append(fig)
+        return fig, axes
+
+    monkeypatch.setattr(sweep_plots, '_figure', keep)
+    files = sweep_plots.write_figures(Design(), results, tmp_path)  # type: ignore[arg-type]
+    assert [f.name for f in files] == ['histograms.png', 'scatter_e_x_rms_settled.png']
+    assert len(figures) == 2
+    notes = []
+    for fig in figures:
+        assert fig.get_layout_engine() is None  # type: ignore[attr-defined]
+        fig.canvas.draw()  # type: ignore[attr-defined]  # at the figure's own dpi
+        renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+        canvas = fig.bbox  # type: ignore[attr-defined]
+        texts = [fig._suptitle]  # type: ignore[attr-defined]
+        for ax in fig.axes:  # type: ignore[attr-defined]
+            if not ax.get_visible():
+                continue
+            texts += [ax.title, ax._left_title, ax._right_title]
+            for axis in (ax.xaxis, ax.yaxis):
+                texts += [axis.label, axis.get_offset_text()]
+                low, high = sorted(axis.get_view_interval())
+                pad = 1e-9 * (high - low)
+                texts += [tick.label1 for tick in axis.get_major_ticks()
+                          if low - pad <= tick.get_loc() <= high + pad]
+        texts = [t for t in texts if isinstance(t, Text) and t.get_visible()
+                 and t.get_text().strip()]
+        boxes = [(t.get_text(), t.get_window_extent(renderer)) for t in texts]
+        notes += [s for s, _ in boxes if 'non-finite' in s]
+        for s, b in boxes:
+            assert canvas.x0 - 1 <= b.x0 and b.x1 <= canvas.x1 + 1, s
+            assert canvas.y0 - 1 <= b.y0 and b.y1 <= canvas.y1 + 1, s
+        for i, (s, a) in enumerate(boxes):
+            for r, b in boxes[i + 1:]:
+                assert not _texts_overlap(a, b), (s, r)
+    assert notes == ['1 non-finite left out']

@@ -139,14 +139,39 @@ def write_figures(design: SweepDesign, results: Sequence[SweepResult], outdir: P
     return files
 
 
-def _figure(nrows: int = 1, ncols: int = 1, *, width: float = 8.0, height: float = 3.4
-            ) -> tuple[Any, Any]:
+MARGINS_IN: tuple[float, float, float, float] = (0.8, 0.25, 0.6, 0.6)
+"""Margins of the distribution figures (histograms, scatter), inches: left, right, bottom (the
+x label under the ticks), top (the title over an axis' offset text)."""
+
+GAPS_IN: tuple[float, float] = (0.8, 0.7)
+"""Gaps between their panels, inches: across (the next panel's y label and ticks) and down
+(the x label of the panel above)."""
+
+
+def _figure(nrows: int = 1, ncols: int = 1, *, width: float = 8.0, height: float = 3.4,
+            fixed: bool = False) -> tuple[Any, Any]:
+    """A figure of ``nrows`` x ``ncols`` panels, ``height`` inches each. ``fixed``: the panels
+    placed at the fixed margins and gaps above (for figures whose labels are the metrics' and
+    the parameters' names), not by matplotlib's constrained layout, which measures every text
+    first: it was 40 % of the time of the two figures of a random sweep (0.12 of 0.30 s)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height * nrows), layout='constrained')
+    fig = Figure(figsize=(width, height * nrows), layout=None if fixed else 'constrained')
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, squeeze=False)
+    if fixed:
+        w, h = fig.get_size_inches()
+        left, right, bottom, top = MARGINS_IN
+        across, down = GAPS_IN
+        panel_w = (w - left - right - (ncols - 1) * across) / ncols
+        panel_h = (h - bottom - top - (nrows - 1) * down) / nrows
+        fig.subplots_adjust(left=left / w, right=1.0 - right / w, bottom=bottom / h,
+                            top=1.0 - top / h, wspace=across / panel_w, hspace=down / panel_h)
+        for ax in axes.flat:
+            # ticks of metrics far from 1 (an RMS of 1e-5 rad, an energy of 1e6) as a power
+            # of ten over the axis, not as labels too long for the panel
+            ax.ticklabel_format(style='sci', scilimits=(-3, 4), useMathText=True)
     for ax in axes.flat:
         ax.grid(True, alpha=0.3)
     return fig, axes
@@ -243,7 +268,7 @@ def _plot_hist(design: SweepDesign, results: Sequence[SweepResult], metrics: lis
                outdir: Path) -> Path:
     ncols = 2
     nrows = math.ceil(len(metrics) / ncols)
-    fig, axes = _figure(nrows, ncols, width=9.0, height=2.8)
+    fig, axes = _figure(nrows, ncols, width=9.0, height=2.8, fixed=True)
     for k, ax in enumerate(axes.flat):
         if k >= len(metrics):
             ax.set_visible(False)
@@ -269,7 +294,7 @@ def _plot_hist(design: SweepDesign, results: Sequence[SweepResult], metrics: lis
 def _plot_scatter(design: SweepDesign, results: Sequence[SweepResult], metric: str,
                   outdir: Path) -> Path:
     axes_r = design.random_axes
-    fig, axes = _figure(1, len(axes_r), width=4.2 * len(axes_r), height=3.4)
+    fig, axes = _figure(1, len(axes_r), width=4.2 * len(axes_r), height=3.4, fixed=True)
     y = metric_values(results, metric)
     for ax, a in zip(axes[0], axes_r, strict=True):
         x = np.array([float(design.values(r.index)[a.name]) for r in results])

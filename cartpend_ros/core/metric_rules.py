@@ -4,6 +4,8 @@ side imports them without the compiled core)."""
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 SETTLE_FRACTION = 0.02
@@ -43,9 +45,12 @@ def settled_rows(t: np.ndarray, settle_time: float, dt: float) -> np.ndarray:
     return out
 
 
+@lru_cache(maxsize=256)
 def first_settled_row(n_steps: int, dt_ns: int, dt: float, settle_time: float) -> int:
     """Index of the first settled row of a simulated run (its rows at t_k = k dt_ns / 1e9, as
-    the loop computes them); ``n_steps`` when no row is settled."""
+    the loop computes them); ``n_steps`` when no row is settled. Remembered for the last 256
+    arguments: the experiments of a sweep share one (it builds the run's row times, 0.1 ms
+    for 60 s at 1 ms, which the 1,000 samples of a sweep paid twice each)."""
     if n_steps <= 0:
         return 0
     t = (np.arange(n_steps, dtype=np.int64) * dt_ns) / 1e9
