@@ -153,7 +153,8 @@ def _figure(nrows: int = 1, ncols: int = 1, *, width: float = 8.0, height: float
     """A figure of ``nrows`` x ``ncols`` panels, ``height`` inches each. ``fixed``: the panels
     placed at the fixed margins and gaps above (for figures whose labels are the metrics' and
     the parameters' names), not by matplotlib's constrained layout, which measures every text
-    first: it was 40 % of the time of the two figures of a random sweep (0.12 of 0.30 s)."""
+    first (the two figures of a random sweep of 1,000 samples: 0.32 s constrained, 0.19 s
+    fixed, matplotlib's import aside)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -170,8 +171,9 @@ def _figure(nrows: int = 1, ncols: int = 1, *, width: float = 8.0, height: float
                             top=1.0 - top / h, wspace=across / panel_w, hspace=down / panel_h)
         for ax in axes.flat:
             # ticks of metrics far from 1 (an RMS of 1e-5 rad, an energy of 1e6) as a power
-            # of ten over the axis, not as labels too long for the panel
-            ax.ticklabel_format(style='sci', scilimits=(-3, 4), useMathText=True)
+            # of ten over the axis, not as labels too long for the panel; in plain text (as
+            # mathtext, every tick label is parsed: 0.13 s, what the fixed margins saved)
+            ax.ticklabel_format(style='sci', scilimits=(-3, 4), useMathText=False)
     for ax in axes.flat:
         ax.grid(True, alpha=0.3)
     return fig, axes
