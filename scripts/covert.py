@@ -130,9 +130,10 @@ saturation (a clipped σ is not the σ the attacker's model integrates). Additiv
 keeps it exact (the same draws in both runs).
 
 **Test.** `test/test_sensor_attacks.py` asserts, for paper gains, bias 5 N from 20 s, linear
-plant without disturbance: visible ≤ 1e-9 (measured 3.5e-14) while the cart drifts 4.3-4.5 m
-and the pendulum 0.02-0.04 rad, and the drift equals the attacker's Δx = y − y_c to 1e-9; on
-the nonlinear plant the visible deviation stays below 2 % of the uncorrected attack's.
+plant without disturbance: visible ≤ 1e-9 (the first row below: rounding) while the cart
+drifts 4.3-4.5 m and the pendulum 0.02-0.04 rad, and the drift equals the attacker's
+Δx = y − y_c to 1e-9; on the nonlinear plant the visible deviation stays below 2 % of the
+uncorrected attack's.
 `test/test_graph.py` runs a covert attack with sensor noise, saturation and delay through the
 real graph and equals `simulate` bit for bit.
 

@@ -142,7 +142,7 @@ def _covert_runs(model: str) -> tuple[dict[str, np.ndarray], ...]:
 def test_the_covert_attack_hides_a_drift_of_metres_on_the_linear_plant() -> None:
     covert, plain, nominal = _covert_runs('linear')
     visible = max(np.max(np.abs(covert[f'{c}_ctrl'] - nominal[f'{c}_meas'])) for c in STATE)
-    assert visible <= 1e-9  # measured: 3.5e-14
+    assert visible <= 1e-9  # measured: 3.4e-14 (docs/covert.md, first row)
     # the true state: the cart 4.4 m away from the attack-free run's (5 N against 44.84 N s/m
     # of friction for 40 s), the pendulum 0.028 rad
     drift = {c: np.max(np.abs(covert[c] - nominal[c])) for c in STATE}
