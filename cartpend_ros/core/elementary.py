@@ -9,7 +9,7 @@ one-lane steps alike, calls this one function, so a lane of a batch and a node s
 the same bits.
 
 Accuracy (``test/test_elementary.py``, against ``np.tanh`` in long double): at most 1.6 units
-in the last place on 5 million points over [-25, 25], the C library's tanh at most 2.2 on the
+in the last place on 4.6 million points over [-25, 25], the C library's tanh at most 2.2 on the
 same points; exact at +-0 (its sign kept), +-inf (+-1), NaN (NaN), subnormals (x) and for
 |x| > 19.1 (+-1, as in the C library).
 """

@@ -100,7 +100,9 @@ def column_sources(n: int, o_w: int, sel: I64, sense: bool, satt: bool, act: boo
 def write_row(OUT: F64, k: int, SRC: I64, IDX: I64, t: float, X: F64, R: F64, COUT: F64,
               CS: F64, Y: F64, YC: F64, DOUT: F64, CMD: F64, TAU: F64, SIG: F64, TT: F64,
               APP: F64, SAT: F64, ACT: F64) -> None:
-    """Row k of every lane b into OUT[b, k] from the sources :func:`column_sources` gave."""
+    """Row k of every lane b into OUT[b, k] from the sources :func:`column_sources` gave.
+    One loop per source array, written out: one loop over an array selected per column
+    measured 3-4 % slower with the default columns (100 x 10 s, alternating runs)."""
     nb = X.shape[1]
     nsel = SRC.shape[0]
     for j in range(nsel):
